@@ -1,0 +1,1 @@
+"""Benchmarks of jaxasm against peer libraries, run as ``python -m benchmarks.<name>``."""

@@ -1,0 +1,1 @@
+"""Thesis experiments: `python -m experiments.<name> [--quick] [--out DIR]`; see `reproduce`."""

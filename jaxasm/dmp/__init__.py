@@ -1,0 +1,54 @@
+"""Dynamic movement primitives (thesis Ch. 3).
+
+Notation, written once (Sec. 3.1):
+    x, v      position and scaled velocity of the transformation system, tau xdot = v
+    s         phase of the canonical system tau sdot = -alpha s, Eq. (3.2), alpha = -ln s_min
+    psi_i(s)  Gaussian basis exp(-h_i (s - c_i)^2), Eq. (3.4)
+    f(s)      forcing term sum_i psi_i theta_i s / sum_i psi_i = g(s)^T theta, Eq. (3.3)/(4.1)
+    x0, g     start and goal; K, D spring and damping (D = 2 sqrt(K) by default)
+    BTS       tau vdot = K (g - x) - D v + (g - x0) f,               Eq. (3.1)
+    ATS       tau vdot = K (g - x) - D v - K (g - x0) s + K f,       Eq. (3.5)
+
+Shapes: ``weights [n_dims, n_basis]``, ``start, goal [n_dims]``, ``tau []`` in seconds; a rollout
+gives ``pos, vel, acc [n_steps, n_dims]`` (vel, acc are xdot, xddot) and ``phase [n_steps]``.
+Functions handle one DMP; ``jax.vmap`` batches them (``rollout_batch`` is the batched fast path).
+"""
+
+from jaxasm.dmp.basis import (
+    basis_activations,
+    basis_centers_widths,
+    forcing_basis,
+    forcing_term,
+    phase_at,
+)
+from jaxasm.dmp.config import DMPConfig, DMPParams, DMPState, Trajectory
+from jaxasm.dmp.fit import fit, lwr_weights, ridge_weights
+from jaxasm.dmp.recognition import similarity_matrix, weight_correlation
+from jaxasm.dmp.rollout import continue_state, init_state, rollout, rollout_batch, step
+from jaxasm.dmp.sequence import rollout_sequence
+from jaxasm.dmp.transformation import forcing_target, transformation_rhs
+
+__all__ = [
+    "DMPConfig",
+    "DMPParams",
+    "DMPState",
+    "Trajectory",
+    "basis_activations",
+    "basis_centers_widths",
+    "continue_state",
+    "fit",
+    "forcing_basis",
+    "forcing_target",
+    "forcing_term",
+    "init_state",
+    "lwr_weights",
+    "phase_at",
+    "ridge_weights",
+    "rollout",
+    "rollout_batch",
+    "rollout_sequence",
+    "similarity_matrix",
+    "step",
+    "transformation_rhs",
+    "weight_correlation",
+]

@@ -1,0 +1,317 @@
+"""Integration of a DMP: one step for control loops, ``lax.scan`` rollouts, and a batched fast path.
+
+Each step integrates, with step ``dt``:
+  * the canonical system Eq. (3.2) exactly, s <- s exp(-alpha dt / tau);
+  * the transformation system (Eq. 3.1 or 3.5, plus a coupling term C_t of Eq. 3.12) by
+    semi-implicit Euler, v <- v + dt (tau vdot) / tau, x <- x + dt v / tau;
+  * the goal filter Eq. (3.8)/(3.9) and the forcing-term filter Eq. (3.10) exactly (first order);
+  * the tau filter Eq. (3.11) by semi-implicit Euler.
+The error of a rollout is O(dt); results converge as dt shrinks.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxasm._validate import check_int, check_positive_scalar, check_shape
+from jaxasm.dmp.basis import forcing_basis, forcing_term
+from jaxasm.dmp.config import DMPConfig, DMPParams, DMPState, Trajectory
+from jaxasm.dmp.transformation import forcing_scale, transformation_rhs
+
+Coupling = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+def check_params(config: DMPConfig, params: DMPParams, batch: tuple = ()) -> None:
+    """Raise ``ValueError`` if the leaves of ``params`` do not match ``config`` (before tracing)."""
+    d, b = config.n_dims, config.n_basis
+    check_shape("params.weights", params.weights, (*batch, d, b))
+    check_shape("params.start", params.start, (*batch, d))
+    check_shape("params.goal", params.goal, (*batch, d))
+    if np.ndim(params.tau) not in (0, len(batch)):
+        raise ValueError(
+            f"params.tau must be a scalar or [batch], got shape {np.shape(params.tau)}"
+        )
+    if np.ndim(params.tau) == 0:
+        check_positive_scalar("params.tau", params.tau)
+    if config.formulation == "bts_amplitude":
+        if params.amplitude is None:
+            raise ValueError("formulation 'bts_amplitude' needs params.amplitude [n_dims]")
+        check_shape("params.amplitude", params.amplitude, (*batch, d))
+
+
+def init_state(
+    config: DMPConfig, params: DMPParams, *, init_vel: jax.Array | None = None
+) -> DMPState:
+    """State at movement onset: x = x0, s = 1, v = tau * init_vel (zero unless sequencing).
+
+    Args:
+        config: static DMP settings.
+        params: the DMP.
+        init_vel: optional [n_dims] initial velocity xdot (not tau-scaled).
+    """
+    tau = jnp.asarray(params.tau, params.start.dtype)
+    vel = jnp.zeros_like(params.start) if init_vel is None else tau * init_vel
+    return DMPState(
+        pos=params.start,
+        vel=vel,
+        phase=jnp.ones((), params.start.dtype),
+        goal=params.goal,
+        forcing=forcing_term(config, params.weights, jnp.ones((), params.start.dtype)),
+        tau=tau,
+        tau_dot=jnp.zeros((), params.start.dtype),
+    )
+
+
+def continue_state(config: DMPConfig, params: DMPParams, prev: DMPState) -> DMPState:
+    """Initial state of the next DMP in a sequence, started from the current state (Sec. 3.4).
+
+    Position and velocity xdot carry over (so the velocity profile is continuous, Fig. 3.6), the
+    phase restarts at 1, and the states of the enabled filters Eq. (3.9)-(3.11) carry over so the
+    goal, forcing term and tau move smoothly to the new DMP's values. ``params.start`` should be
+    ``prev.pos`` (``rollout_sequence`` sets it).
+    """
+    tau = prev.tau if config.alpha_tau is not None else jnp.asarray(params.tau, prev.pos.dtype)
+    one = jnp.ones((), prev.pos.dtype)
+    return DMPState(
+        pos=prev.pos,
+        vel=tau * prev.vel / prev.tau,
+        phase=one,
+        goal=prev.goal if config.alpha_g is not None else params.goal,
+        forcing=prev.forcing
+        if config.alpha_f is not None
+        else forcing_term(config, params.weights, one),
+        tau=tau,
+        tau_dot=prev.tau_dot if config.alpha_tau is not None else jnp.zeros_like(prev.tau_dot),
+    )
+
+
+def _effective(config, params, state, goal, tau):
+    """Goal, tau and forcing the transformation system sees now (filtered states or raw values)."""
+    g0 = params.goal if goal is None else goal
+    tau0 = jnp.asarray(params.tau if tau is None else tau, state.pos.dtype)
+    g = state.goal if config.alpha_g is not None else g0
+    t = state.tau if config.alpha_tau is not None else tau0
+    f = (
+        state.forcing
+        if config.alpha_f is not None
+        else forcing_term(config, params.weights, state.phase)
+    )
+    return g0, tau0, g, t, f
+
+
+def _rhs(config, params, state, g, t, f, coupling):
+    """tau * vdot at ``state``, including the coupling term C_t of Eq. (3.12)."""
+    rhs = transformation_rhs(
+        config, state.pos, state.vel, state.phase, params.start, g, f, params.amplitude
+    )
+    if coupling is not None:
+        rhs = rhs + coupling(state.pos, state.vel / t, state.phase)
+    return rhs
+
+
+def _advance(config, params, state, dt, rhs, g0, tau0, t):
+    """Integrate every state variable over one step of length ``dt`` given tau * vdot = rhs."""
+    vel = state.vel + dt * rhs / t
+    pos = state.pos + dt * vel / t
+    phase = state.phase * jnp.exp(-config.alpha * dt / t)
+    goal = g0
+    if config.alpha_g is not None:
+        goal = g0 + (state.goal - g0) * jnp.exp(-config.alpha_g * dt / t)
+    forcing = forcing_term(config, params.weights, phase)
+    if config.alpha_f is not None:
+        forcing = forcing + (state.forcing - forcing) * jnp.exp(-config.alpha_f * dt / t)
+    if config.alpha_tau is not None:
+        tau_ddot = config.alpha_tau * (config.beta_tau * (tau0 - state.tau) - state.tau_dot)
+        tau_dot = state.tau_dot + dt * tau_ddot
+        tau_new = state.tau + dt * tau_dot
+    else:
+        tau_dot, tau_new = jnp.zeros_like(state.tau_dot), tau0
+    return DMPState(pos, vel, phase, goal, forcing, tau_new, tau_dot)
+
+
+def step(
+    config: DMPConfig,
+    params: DMPParams,
+    state: DMPState,
+    dt,
+    *,
+    goal: jax.Array | None = None,
+    tau: jax.Array | None = None,
+    coupling: Coupling | None = None,
+) -> DMPState:
+    """One integration step of the DMP, for use inside a control loop.
+
+    Args:
+        config: static DMP settings.
+        params: the DMP.
+        state: current ``DMPState`` (``init_state`` at onset).
+        dt: step in seconds.
+        goal: optional [n_dims] raw goal g0 now (Eq. 3.8); defaults to ``params.goal``.
+        tau: optional [] tau now; defaults to ``params.tau``. Slowing the movement by a factor
+            (phase stopping) is ``tau = params.tau * factor``.
+        coupling: optional ``(pos, vel, phase) -> [n_dims]`` added to tau * vdot (Eq. 3.12).
+
+    Returns:
+        The state one step later.
+    """
+    g0, tau0, g, t, f = _effective(config, params, state, goal, tau)
+    rhs = _rhs(config, params, state, g, t, f, coupling)
+    return _advance(config, params, state, dt, rhs, g0, tau0, t)
+
+
+def _outputs(state, rhs, t):
+    """(x, xdot, xddot) at a state; xddot = d/dt (v / tau) with tau constant over the step."""
+    return state.pos, state.vel / t, rhs / t**2
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_steps", "coupling"))
+def _rollout(config, params, n_steps, dt, goal_schedule, tau_schedule, state, coupling):
+    def body(state, inputs):
+        goal, tau = inputs
+        g0, tau0, g, t, f = _effective(config, params, state, goal, tau)
+        rhs = _rhs(config, params, state, g, t, f, coupling)
+        out = (*_outputs(state, rhs, t), state.phase)
+        return _advance(config, params, state, dt, rhs, g0, tau0, t), out
+
+    final, (pos, vel, acc, phase) = jax.lax.scan(
+        body, state, (goal_schedule, tau_schedule), length=n_steps
+    )
+    return Trajectory(pos, vel, acc, phase), final
+
+
+def _check_rollout_args(config, n_steps, dt, goal_schedule, tau_schedule, init_vel):
+    check_int("n_steps", n_steps)
+    check_positive_scalar("dt", dt)
+    if goal_schedule is not None:
+        check_shape("goal_schedule", goal_schedule, (n_steps, config.n_dims))
+    if tau_schedule is not None:
+        check_shape("tau_schedule", tau_schedule, (n_steps,))
+    if init_vel is not None:
+        check_shape("init_vel", init_vel, (config.n_dims,))
+
+
+def rollout(
+    config: DMPConfig,
+    params: DMPParams,
+    n_steps: int,
+    dt,
+    *,
+    goal_schedule: jax.Array | None = None,
+    tau_schedule: jax.Array | None = None,
+    init_vel: jax.Array | None = None,
+    coupling: Coupling | None = None,
+    state: DMPState | None = None,
+    return_state: bool = False,
+):
+    """Integrate one DMP from ``params.start`` for ``n_steps`` steps of ``dt`` seconds.
+
+    Jit-compiled once per (config, n_steps, coupling); vmap over ``params`` for batches.
+
+    Args:
+        config: static DMP settings.
+        params: the DMP (unbatched leaves; see ``DMPParams``).
+        n_steps: number of samples in the output (static).
+        dt: integration step in seconds.
+        goal_schedule: optional [n_steps, n_dims] raw goal g0 at each step (goal switching,
+            filtered by Eq. 3.8 when ``config.alpha_g`` is set).
+        tau_schedule: optional [n_steps] tau at each step (online change of duration, filtered by
+            Eq. 3.11 when ``config.alpha_tau`` is set).
+        init_vel: optional [n_dims] initial velocity xdot (sequencing).
+        coupling: optional ``(pos, vel, phase) -> [n_dims]`` added to tau * vdot, Eq. (3.12). It is
+            a static argument: pass a module-level function or a ``functools.partial`` of one, or
+            call ``rollout`` inside your own ``jax.jit`` when it closes over arrays.
+        state: optional ``DMPState`` to start from instead of ``init_state`` (see
+            ``continue_state``).
+        return_state: also return the state after the last step.
+
+    Returns:
+        ``Trajectory`` with pos, vel, acc [n_steps, n_dims] and phase [n_steps]; with
+        ``return_state`` the tuple ``(trajectory, final_state)``.
+    """
+    check_params(config, params)
+    _check_rollout_args(config, n_steps, dt, goal_schedule, tau_schedule, init_vel)
+    if state is None:
+        state = init_state(config, params, init_vel=init_vel)
+    traj, final = _rollout(
+        config, params, n_steps, dt, goal_schedule, tau_schedule, state, coupling
+    )
+    return (traj, final) if return_state else traj
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_steps", "positions_only", "unroll"))
+def _rollout_shared_tau(config, params, n_steps, dt, positions_only, unroll):
+    dtype = params.start.dtype
+    tau = jnp.asarray(params.tau, dtype)
+    h = dt / tau
+    phase = jnp.exp(-config.alpha * h * jnp.arange(n_steps, dtype=dtype))  # [T]
+    # The phase, hence g(s), is shared by the batch: the forcing term is one matrix product.
+    forcing = jnp.einsum("tn,bdn->tbd", forcing_basis(config, phase), params.weights)
+    scale = forcing_scale(config, params.start, params.goal, params.amplitude)
+    k, dmp = config.K, config.damping
+    drive = k * params.goal  # tau vdot = drive_t - K x - D v, with drive_t below
+    if config.formulation == "ats":
+        offset = k * (params.goal - params.start)
+
+    def body(carry, inputs):
+        x, v = carry
+        f, s = inputs
+        u = drive + scale * f
+        if config.formulation == "ats":
+            u = u - offset * s
+        rhs = u - k * x - dmp * v
+        v_new = v + h * rhs
+        out = x if positions_only else (x, v / tau, rhs / tau**2)
+        return (x + h * v_new, v_new), out
+
+    init = (params.start, jnp.zeros_like(params.start))
+    _, out = jax.lax.scan(body, init, (forcing, phase), unroll=unroll)
+    if positions_only:
+        return jnp.swapaxes(out, 0, 1)
+    pos, vel, acc = (jnp.swapaxes(a, 0, 1) for a in out)
+    return Trajectory(pos, vel, acc, jnp.broadcast_to(phase, pos.shape[:2]))
+
+
+def rollout_batch(
+    config: DMPConfig,
+    params: DMPParams,
+    n_steps: int,
+    dt,
+    *,
+    positions_only: bool = False,
+    unroll: int = 8,
+):
+    """Roll out a batch of DMPs that share one tau (the PI² case) as one batched program.
+
+    With a scalar ``params.tau`` the phase and basis activations are the same for every rollout, so
+    the forcing term of the whole batch is one matrix product and the rest is a linear recurrence
+    over [batch, n_dims]. Numerically equal (up to float rounding) to ``jax.vmap(rollout)`` without
+    goal/tau schedules or coupling. A batched ``params.tau`` of shape [batch] falls back to
+    ``jax.vmap(rollout)``.
+
+    Args:
+        config: static DMP settings.
+        params: weights [B, n_dims, n_basis], start and goal [B, n_dims], tau [] (or [B]).
+        n_steps: samples per rollout (static).
+        dt: integration step in seconds.
+        positions_only: return only positions [B, n_steps, n_dims] (less memory traffic).
+        unroll: ``lax.scan`` unroll factor.
+
+    Returns:
+        ``Trajectory`` with leaves [B, n_steps, ...], or positions [B, n_steps, n_dims].
+    """
+    if np.ndim(params.weights) != 3:
+        raise ValueError(
+            f"params.weights must have shape [batch, {config.n_dims}, "
+            f"{config.n_basis}], got {list(np.shape(params.weights))}"
+        )
+    check_params(config, params, batch=(np.shape(params.weights)[0],))
+    _check_rollout_args(config, n_steps, dt, None, None, None)
+    if np.ndim(params.tau) == 0:
+        return _rollout_shared_tau(config, params, n_steps, dt, positions_only, unroll)
+    traj = jax.vmap(lambda p: rollout(config, p, n_steps, dt))(params)
+    return traj.pos if positions_only else traj
