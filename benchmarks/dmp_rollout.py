@@ -226,13 +226,14 @@ def main(argv=None) -> int:
     peer_batches = tuple(b for b in BATCHES if not (args.quick and b > TARGET_BATCH))
 
     demo = make_demo()
+    # Peers first: right after large XLA calls the single-threaded peers run up to 2x slower on
+    # a small machine for a second or two (measured on 2 cores), which would flatter the ratios.
+    mp_seconds, mp_errors = bench_movement_primitives(demo, peer_repeats)
+    pydmps_seconds, pydmps_error = bench_pydmps(demo, peer_repeats)
     cfg = DMPConfig(n_dims=N_DIMS, n_basis=N_BASIS)
     params = fit(cfg, demo, DT)
-
     rows, our_error = bench_jaxasm(cfg, params, BATCHES, repeats)
-    mp_seconds, mp_errors = bench_movement_primitives(demo, peer_repeats)
     rows += peer_rows("movement_primitives", mp_seconds, "pos", peer_batches)
-    pydmps_seconds, pydmps_error = bench_pydmps(demo, peer_repeats)
     rows += peer_rows("pydmps", {"DMPs_discrete": pydmps_seconds}, "pos,vel,acc", peer_batches)
     base_rate = add_ratios(rows)
     summary = summarize(rows)

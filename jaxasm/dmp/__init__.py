@@ -12,6 +12,10 @@ Notation, written once (Sec. 3.1):
 Shapes: ``weights [n_dims, n_basis]``, ``start, goal [n_dims]``, ``tau []`` in seconds; a rollout
 gives ``pos, vel, acc [n_steps, n_dims]`` (vel, acc are xdot, xddot) and ``phase [n_steps]``.
 Functions handle one DMP; ``jax.vmap`` batches them (``rollout_batch`` is the batched fast path).
+
+Orientation DMPs (Sec. 5.3.2, Eq. 5.1-5.3) use Hamilton quaternions ``[w, x, y, z]`` and world-frame
+angular velocity; coupling terms (obstacles Eq. 3.13-3.19, sensor feedback Eq. 5.4, phase stopping)
+are functions ``(pos, vel, phase) -> [n_dims]`` passed as ``coupling``.
 """
 
 from jaxasm.dmp.basis import (
@@ -22,7 +26,33 @@ from jaxasm.dmp.basis import (
     phase_at,
 )
 from jaxasm.dmp.config import DMPConfig, DMPParams, DMPState, Trajectory
+from jaxasm.dmp.coupling import obstacle_coupling, phase_stopping_tau, sensor_feedback
 from jaxasm.dmp.fit import fit, lwr_weights, ridge_weights
+from jaxasm.dmp.pose import (
+    PoseDMPParams,
+    approach_orientation,
+    fit_pose,
+    matrix_to_quat,
+    rollout_pose,
+)
+from jaxasm.dmp.quaternion import (
+    QuatDMPParams,
+    QuatDMPState,
+    QuatTrajectory,
+    fit_quaternion,
+    goal_error,
+    init_quaternion_state,
+    orientation_error,
+    quat_conjugate,
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    quat_to_matrix,
+    rollout_quaternion,
+    rotation_angle,
+    rotation_vector,
+    step_quaternion,
+)
 from jaxasm.dmp.recognition import similarity_matrix, weight_correlation
 from jaxasm.dmp.rollout import continue_state, init_state, rollout, rollout_batch, step
 from jaxasm.dmp.sequence import rollout_sequence
@@ -32,7 +62,31 @@ __all__ = [
     "DMPConfig",
     "DMPParams",
     "DMPState",
+    "PoseDMPParams",
+    "QuatDMPParams",
+    "QuatDMPState",
+    "QuatTrajectory",
     "Trajectory",
+    "approach_orientation",
+    "fit_pose",
+    "fit_quaternion",
+    "goal_error",
+    "init_quaternion_state",
+    "matrix_to_quat",
+    "obstacle_coupling",
+    "orientation_error",
+    "phase_stopping_tau",
+    "quat_conjugate",
+    "quat_exp",
+    "quat_log",
+    "quat_multiply",
+    "quat_to_matrix",
+    "rollout_pose",
+    "rollout_quaternion",
+    "rotation_angle",
+    "rotation_vector",
+    "sensor_feedback",
+    "step_quaternion",
     "basis_activations",
     "basis_centers_widths",
     "continue_state",

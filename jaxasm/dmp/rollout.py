@@ -170,7 +170,10 @@ def _outputs(state, rhs, t):
 
 
 @functools.partial(jax.jit, static_argnames=("config", "n_steps", "coupling"))
-def _rollout(config, params, n_steps, dt, goal_schedule, tau_schedule, state, coupling):
+def _rollout(config, params, n_steps, dt, goal_schedule, tau_schedule, state, init_vel, coupling):
+    if state is None:
+        state = init_state(config, params, init_vel=init_vel)
+
     def body(state, inputs):
         goal, tau = inputs
         g0, tau0, g, t, f = _effective(config, params, state, goal, tau)
@@ -235,44 +238,84 @@ def rollout(
     """
     check_params(config, params)
     _check_rollout_args(config, n_steps, dt, goal_schedule, tau_schedule, init_vel)
-    if state is None:
-        state = init_state(config, params, init_vel=init_vel)
     traj, final = _rollout(
-        config, params, n_steps, dt, goal_schedule, tau_schedule, state, coupling
+        config, params, n_steps, dt, goal_schedule, tau_schedule, state, init_vel, coupling
     )
     return (traj, final) if return_state else traj
 
 
-@functools.partial(jax.jit, static_argnames=("config", "n_steps", "positions_only", "unroll"))
-def _rollout_shared_tau(config, params, n_steps, dt, positions_only, unroll):
+def _step_responses(config, h, inputs):
+    """Responses of the semi-implicit Euler step to unit inputs, for every step at once.
+
+    One step is z' = A z + b u with z = (x, v), A = [[1 - h^2 K, h (1 - h D)], [-h K, 1 - h D]]
+    and b = (h^2, h). An associative scan of the affine maps z -> A z + b u_t gives, in O(T) memory
+    and O(log T) depth, A^t [T, 2, 2] and the states z_t [T, 2, m] reached from rest when column j
+    of ``inputs`` [T, m] drives u.
+    """
+    k, dmp = config.K, config.damping
+    dtype = inputs.dtype
+    a = jnp.array([[1 - h * h * k, h * (1 - h * dmp)], [-h * k, 1 - h * dmp]], dtype)
+    b = jnp.stack([h * h, h]).astype(dtype)
+
+    def compose(first, second):  # apply ``first``, then ``second``
+        (a1, c1), (a2, c2) = first, second
+        return a2 @ a1, a2 @ c1 + c2
+
+    n_steps = inputs.shape[0]
+    powers, forced = jax.lax.associative_scan(
+        compose, (jnp.broadcast_to(a, (n_steps, 2, 2)), b[None, :, None] * inputs[:, None, :])
+    )
+    # Scan element t holds A^(t+1) and z_(t+1); output t is the state before step t.
+    powers = jnp.concatenate([jnp.eye(2, dtype=dtype)[None], powers[:-1]])
+    forced = jnp.concatenate([jnp.zeros_like(forced[:1]), forced[:-1]])
+    return powers, forced
+
+
+@functools.partial(jax.jit, static_argnames=("config", "n_steps", "positions_only"))
+def _rollout_shared_tau(config, params, n_steps, dt, positions_only):
     dtype = params.start.dtype
     tau = jnp.asarray(params.tau, dtype)
     h = dt / tau
     phase = jnp.exp(-config.alpha * h * jnp.arange(n_steps, dtype=dtype))  # [T]
-    # The phase, hence g(s), is shared by the batch: the forcing term is one matrix product.
-    forcing = jnp.einsum("tn,bdn->tbd", forcing_basis(config, phase), params.weights)
-    scale = forcing_scale(config, params.start, params.goal, params.amplitude)
     k, dmp = config.K, config.damping
-    drive = k * params.goal  # tau vdot = drive_t - K x - D v, with drive_t below
-    if config.formulation == "ats":
-        offset = k * (params.goal - params.start)
+    # tau vdot = u_t - K x - D v with u_t = scale g(s_t)^T theta + K g [- K (g - x0) s_t] (ATS): u_t
+    # is linear in the inputs (g(s_t), 1, s_t) shared by the batch, and (x, v) follow a linear
+    # recurrence with constant coefficients, so every output is R [T, n] @ coef [B, D, n]: one
+    # matrix product per output instead of a sequential scan over [B, D].
+    inputs = jnp.concatenate(
+        [forcing_basis(config, phase), jnp.ones((n_steps, 1), dtype), phase[:, None]], axis=1
+    )
+    powers, forced = _step_responses(config, h, inputs)
+    resp_x = jnp.concatenate([forced[:, 0], powers[:, 0, :1]], axis=1)  # [T, N + 3], x0 last
+    scale = jnp.broadcast_to(
+        forcing_scale(config, params.start, params.goal, params.amplitude), params.goal.shape
+    )
+    offset = (
+        k * (params.goal - params.start)
+        if config.formulation == "ats"
+        else jnp.zeros_like(params.goal)
+    )
+    coef = jnp.concatenate(
+        [
+            scale[..., None] * params.weights,
+            (k * params.goal)[..., None],
+            -offset[..., None],
+            params.start[..., None],
+        ],
+        axis=-1,
+    )  # [B, D, N + 3]
 
-    def body(carry, inputs):
-        x, v = carry
-        f, s = inputs
-        u = drive + scale * f
-        if config.formulation == "ats":
-            u = u - offset * s
-        rhs = u - k * x - dmp * v
-        v_new = v + h * rhs
-        out = x if positions_only else (x, v / tau, rhs / tau**2)
-        return (x + h * v_new, v_new), out
+    def apply(resp):  # [T, N + 3] -> [B, T, D]
+        # Written directly as btd: XLA's CPU dot emits that layout ~4x faster than bdt + swap.
+        return jnp.einsum("tn,bdn->btd", resp, coef)
 
-    init = (params.start, jnp.zeros_like(params.start))
-    _, out = jax.lax.scan(body, init, (forcing, phase), unroll=unroll)
     if positions_only:
-        return jnp.swapaxes(out, 0, 1)
-    pos, vel, acc = (jnp.swapaxes(a, 0, 1) for a in out)
+        return apply(resp_x)
+    resp_v = jnp.concatenate([forced[:, 1], powers[:, 1, :1]], axis=1)
+    resp_u = jnp.concatenate([inputs, jnp.zeros((n_steps, 1), dtype)], axis=1)
+    pos = apply(resp_x)
+    vel = apply(resp_v / tau)
+    acc = apply((resp_u - k * resp_x - dmp * resp_v) / tau**2)
     return Trajectory(pos, vel, acc, jnp.broadcast_to(phase, pos.shape[:2]))
 
 
@@ -283,14 +326,15 @@ def rollout_batch(
     dt,
     *,
     positions_only: bool = False,
-    unroll: int = 8,
 ):
     """Roll out a batch of DMPs that share one tau (the PI² case) as one batched program.
 
-    With a scalar ``params.tau`` the phase and basis activations are the same for every rollout, so
-    the forcing term of the whole batch is one matrix product and the rest is a linear recurrence
-    over [batch, n_dims]. Numerically equal (up to float rounding) to ``jax.vmap(rollout)`` without
-    goal/tau schedules or coupling. A batched ``params.tau`` of shape [batch] falls back to
+    With a scalar ``params.tau`` the phase and basis activations are the same for every rollout,
+    and the integration is a linear recurrence with the same coefficients for every rollout, so
+    each output of the whole batch is one matrix product of precomputed step responses
+    [n_steps, n] with per-rollout coefficients (weights, goal, start) [batch, n_dims, n].
+    Numerically equal (up to float rounding) to ``jax.vmap(rollout)`` without goal/tau schedules
+    or coupling. A batched ``params.tau`` of shape [batch] falls back to
     ``jax.vmap(rollout)``.
 
     Args:
@@ -299,7 +343,6 @@ def rollout_batch(
         n_steps: samples per rollout (static).
         dt: integration step in seconds.
         positions_only: return only positions [B, n_steps, n_dims] (less memory traffic).
-        unroll: ``lax.scan`` unroll factor.
 
     Returns:
         ``Trajectory`` with leaves [B, n_steps, ...], or positions [B, n_steps, n_dims].
@@ -312,6 +355,6 @@ def rollout_batch(
     check_params(config, params, batch=(np.shape(params.weights)[0],))
     _check_rollout_args(config, n_steps, dt, None, None, None)
     if np.ndim(params.tau) == 0:
-        return _rollout_shared_tau(config, params, n_steps, dt, positions_only, unroll)
+        return _rollout_shared_tau(config, params, n_steps, dt, positions_only)
     traj = jax.vmap(lambda p: rollout(config, p, n_steps, dt))(params)
     return traj.pos if positions_only else traj

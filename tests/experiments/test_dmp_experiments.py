@@ -35,3 +35,37 @@ def test_dmp_recognition_quick(tmp_path):
     # Same-shape demos must be recognised far above chance (Sec. 3.7).
     assert metrics["nn_accuracy"] > 3 * metrics["chance_accuracy"]
     assert (tmp_path / "dmp_recognition" / "recognition_matrix.png").exists()
+
+
+def _metrics(module, tmp_path):
+    module.main(["--quick", "--out", str(tmp_path)])
+    name = module.__name__.rsplit(".", 1)[-1]
+    assert list((tmp_path / name).glob("*.png"))
+    return json.loads((tmp_path / name / "metrics.json").read_text())
+
+
+def test_obstacle_avoidance_quick(tmp_path):
+    from experiments import obstacle_avoidance
+
+    m = _metrics(obstacle_avoidance, tmp_path)
+    assert m["n_rollouts"] == 16
+    assert m["goal_error"] < 1e-2  # the coupling keeps convergence (Sec. 3.8.3)
+    assert m["n_collisions"] < m["n_collisions_uncoupled"]
+    assert m["min_clearance"] > m["min_clearance_uncoupled"]
+
+
+def test_moving_obstacles_quick(tmp_path):
+    from experiments import moving_obstacles
+
+    m = _metrics(moving_obstacles, tmp_path)
+    assert m["goal_error"] < 1e-2
+    assert m["min_clearance"] > m["min_clearance_uncoupled"]
+
+
+def test_quaternion_dmp_quick(tmp_path):
+    from experiments import quaternion_dmp
+
+    m = _metrics(quaternion_dmp, tmp_path)
+    assert m["max_norm_error"] < 1e-3
+    assert m["goal_angle_error"] < 1e-2
+    assert m["reproduction_angle_rmse"] < 0.05
