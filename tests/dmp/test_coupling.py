@@ -204,3 +204,15 @@ def test_phase_stopping_pauses_and_resumes():
     assert drift < 0.2 * free_progress  # the plan waited near the robot
     assert phases[159] > 3 * float(free.phase[160])  # phase was slowed
     np.testing.assert_allclose(plans[-1], params.goal, atol=5e-3)  # delayed, not prevented
+
+
+def test_single_obstacle_term_matches_movement_primitives():
+    # movement_primitives implements Eq. (3.15) (no distance factor): our term with l -> inf.
+    coupling_terms = pytest.importorskip("movement_primitives.dmp._coupling_terms")
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x, v, o = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        ref = coupling_terms.obstacle_avoidance_acceleration_3d(x, v, o, 1000.0, 20 / np.pi)
+        with jax.enable_x64(True):
+            ours = obstacle_coupling(x, v, o[None], gamma=1000.0, length_scale=1e12)
+        np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-9)
