@@ -71,3 +71,15 @@ _T0 = time.perf_counter()
 def log(message: str) -> None:
     """Progress line on stderr (stdout may carry third-party noise such as MJX's warp notice)."""
     print(f"[{time.perf_counter() - _T0:7.1f}s] {message}", file=sys.stderr, flush=True)
+
+
+def save_learned_skill(args, name: str, config, params, *, section: str, **metadata) -> Path:
+    """Save a skill learned by an experiment into ``<out>/skills/<name>`` (listed in the report)."""
+    from jaxasm.skills import Skill, save_skill
+
+    skill = Skill(
+        name, config, params, metadata={"experiment": args.dir.name, **metadata}, section=section
+    )
+    path = save_skill(Path(args.out) / "skills" / name, skill)
+    log(f"saved skill {name!r} to {path.parent}")
+    return path.parent

@@ -12,7 +12,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments._common import log, parse_args, pyplot, save_figure, write_metrics
+from experiments._common import (
+    log,
+    parse_args,
+    pyplot,
+    save_figure,
+    save_learned_skill,
+    write_metrics,
+)
 from jaxasm import dmp
 
 
@@ -82,7 +89,7 @@ def fig_3_2(out, dt, n):
     ax[1, 2].set(xlabel="s", ylabel="psi_i(s)")
     fig.suptitle("Fig. 3.2: minimum-jerk demonstration and its DMP reproduction")
     save_figure(fig, out, "fig3_2_reproduction.png")
-    return rmse
+    return rmse, cfg, params
 
 
 def fig_3_3(out, dt, n):
@@ -220,7 +227,16 @@ def main(argv=None):
     n = 101 if args.quick else 501
     dt = 1.0 / (n - 1)
     log(f"dmp_basics: demos of {n} samples, dt = {dt:.4f} s")
-    rmse = fig_3_2(args.dir, dt, n)
+    rmse, cfg, params = fig_3_2(args.dir, dt, n)
+    save_learned_skill(
+        args,
+        "min_jerk_reach",
+        cfg,
+        params,
+        section="3.2 (Fig. 3.2)",
+        method="lwr",
+        reproduction_rmse=rmse["lwr"],
+    )
     log(f"Fig. 3.2 reproduction RMSE: LWR {rmse['lwr']:.2e} m, ridge {rmse['ridge']:.2e} m")
     difference = fig_3_3(args.dir, dt, n)
     log(f"Fig. 3.3 BTS vs ATS generalisations differ by up to {difference:.3f} m")

@@ -12,7 +12,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments._common import log, parse_args, pyplot, save_figure, write_metrics
+from experiments._common import (
+    log,
+    parse_args,
+    pyplot,
+    save_figure,
+    save_learned_skill,
+    write_metrics,
+)
 from jaxasm import dmp
 
 
@@ -40,6 +47,9 @@ def main(argv=None):
     angle = np.asarray(dmp.rotation_angle(repro.quat, jnp.asarray(demo)))
     rmse = float(np.sqrt(np.mean(angle**2)))
     log(f"reproduction angle RMSE {rmse:.2e} rad ({np.degrees(rmse):.2f} deg)")
+    save_learned_skill(
+        args, "wrist_rotation", cfg, params, section="5.3.2 (Eq. 5.3)", reproduction_angle_rmse=rmse
+    )
 
     n_goals = 8 if args.quick else 64
     offsets = rng.normal(size=(n_goals, 3))

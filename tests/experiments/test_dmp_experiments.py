@@ -3,9 +3,12 @@
 import json
 import math
 
+import numpy as np
 import pytest
 
 from experiments import dmp_basics
+from jaxasm import load_skill
+from jaxasm.dmp import rollout
 
 
 def test_dmp_basics_quick(tmp_path):
@@ -23,6 +26,9 @@ def test_dmp_basics_quick(tmp_path):
     assert metrics["excursion_ratio_ats"] < 2.0
     assert metrics["excursion_ratio_fixed_amplitude"] < 2.0
     assert len(list(out.glob("*.png"))) == 5
+    skill = load_skill(tmp_path / "skills" / "min_jerk_reach")
+    traj = rollout(skill.config, skill.params, 101, 0.01)
+    assert skill.metadata["experiment"] == "dmp_basics" and np.all(np.isfinite(traj.pos))
 
 
 def test_dmp_recognition_quick(tmp_path):
@@ -69,3 +75,12 @@ def test_quaternion_dmp_quick(tmp_path):
     assert m["max_norm_error"] < 1e-3
     assert m["goal_angle_error"] < 1e-2
     assert m["reproduction_angle_rmse"] < 0.05
+
+
+def test_pi2_viapoint_quick(tmp_path):
+    from experiments import pi2_viapoint
+
+    m = _metrics(pi2_viapoint, tmp_path)
+    assert m["n_updates"] == 60 and m["rollouts_per_update"] == 10
+    assert m["cost_final"] < 0.05 * m["cost_initial"]
+    assert load_skill(tmp_path / "skills" / "viapoint").metadata["cost_final"] == m["cost_final"]

@@ -1,0 +1,97 @@
+"""A convenience loop over PI² updates with a progress display and the learning curve."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxasm.dmp.config import DMPParams
+from jaxasm.pi2.algorithm import sample, update_with_info
+from jaxasm.pi2.config import PI2Config, PI2State
+
+
+class LearningCurve(NamedTuple):
+    """Per update: noiseless cost (Step 6) [n_updates + 1], including the initial policy first,
+    mean cost of the noisy rollouts [n_updates], valid rollouts [n_updates], rollouts used so far
+    [n_updates + 1]."""
+
+    cost: np.ndarray
+    rollout_cost: np.ndarray
+    n_valid: np.ndarray
+    n_rollouts: np.ndarray
+
+
+def run(
+    config: PI2Config,
+    state: PI2State,
+    key: jax.Array,
+    rollout_costs: Callable[[DMPParams], tuple[jax.Array, jax.Array]],
+    n_updates: int,
+    *,
+    evaluate: Callable[[DMPParams], jax.Array] | None = None,
+    target_cost: float | None = None,
+    progress: bool = True,
+    transform=None,
+) -> tuple[PI2State, LearningCurve]:
+    """Run ``n_updates`` PI² updates (Table 4.1, Steps 1-6).
+
+    Args:
+        config: PI² settings.
+        state: initial state (``init``).
+        key: PRNG key; split once per update.
+        rollout_costs: batched rollouts, ``noisy_params [K] -> (costs [K, T], valid [K])``; jit
+            it (and shard its batch) yourself.
+        n_updates: number of updates.
+        evaluate: noiseless rollout ``params -> total cost []`` for Step 6 (defaults to the sum
+            of ``rollout_costs`` on K copies of the mean policy).
+        target_cost: stop early once the noiseless cost is at or below it.
+        progress: print one line per update to stderr.
+        transform: passed to ``sample`` (exploration frame).
+
+    Returns:
+        (final state, ``LearningCurve``).
+    """
+    if evaluate is None:
+
+        def evaluate(params):
+            batch = jax.tree.map(
+                lambda x: (
+                    None if x is None else np.broadcast_to(x, (config.n_rollouts, *np.shape(x)))
+                ),
+                params,
+            )
+            batch = batch._replace(tau=params.tau)
+            return rollout_costs(batch)[0][0].sum()
+
+    costs, noisy_costs, valid_counts, used = [float(evaluate(state.params))], [], [], [0]
+    start = time.perf_counter()
+    for i in range(n_updates):
+        key, sub = jax.random.split(key)
+        noisy, eps = sample(config, state, sub, transform=transform)
+        rollout, valid = rollout_costs(noisy)
+        state, info = update_with_info(config, state, eps, rollout, valid)
+        costs.append(float(evaluate(state.params)))
+        noisy_costs.append(
+            float(np.nanmean(np.where(np.isfinite(rollout), rollout, np.nan).sum(1)))
+        )
+        valid_counts.append(int(info.n_valid))
+        used.append(used[-1] + config.n_rollouts)
+        if progress:
+            print(
+                f"PI2 update {i + 1:4d}/{n_updates}: cost {costs[-1]:.6g} "
+                f"(rollouts {noisy_costs[-1]:.6g}, valid {valid_counts[-1]}/"
+                f"{config.n_rollouts}) [{time.perf_counter() - start:.1f} s]",
+                file=sys.stderr,
+                flush=True,
+            )
+        if target_cost is not None and costs[-1] <= target_cost:
+            break
+    curve = LearningCurve(
+        np.array(costs), np.array(noisy_costs), np.array(valid_counts), np.array(used)
+    )
+    return state, curve

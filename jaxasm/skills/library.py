@@ -1,0 +1,272 @@
+"""A library of skills (the motion library of Sec. 4.2 / 1.5.2) and recognition by weights."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxasm.dmp.config import DMPParams
+from jaxasm.dmp.recognition import weight_correlation
+from jaxasm.skills import _atomic
+from jaxasm.skills.skill import (
+    FORMAT_VERSION,
+    CheckpointError,
+    Skill,
+    _now,
+    load_live,
+    read_json,
+    read_skill_files,
+    write_skill_files,
+)
+
+LIBRARY_FORMAT = "jaxasm.library"
+LIBRARY_JSON = "library.json"
+SKILLS_DIR = "skills"
+_SKILL_DIR = re.compile(r"^[0-9]{4,}-[A-Za-z0-9_.-]*$")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SkillLibrary:
+    """Named skills plus the directed edges of a manipulation graph between them (Sec. 5.3).
+
+    Immutable: ``add`` and ``with_edge`` return a new library.
+
+    Attributes:
+        skills: the skills, in insertion order, names unique.
+        edges: ``(src, dst)`` skill-name pairs, each naming skills of the library, no duplicates.
+    """
+
+    skills: tuple[Skill, ...] = ()
+    edges: tuple[tuple[str, str], ...] = ()
+
+    def __post_init__(self):
+        skills = tuple(self.skills)
+        for s in skills:
+            if not isinstance(s, Skill):
+                raise ValueError(f"SkillLibrary holds Skills, got {type(s).__qualname__}")
+        names = [s.name for s in skills]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"skill names must be unique, repeated: {duplicates}")
+        edges = tuple(tuple(e) for e in self.edges)
+        known = set(names)
+        for e in edges:
+            if len(e) != 2 or not all(isinstance(n, str) for n in e):
+                raise ValueError(f"an edge is a (src, dst) pair of skill names, got {e!r}")
+            unknown = [n for n in e if n not in known]
+            if unknown:
+                raise ValueError(f"edge {e} names skills not in the library: {unknown}")
+        if len(set(edges)) != len(edges):
+            raise ValueError("edges must not repeat")
+        # Normalised in place: the fields are frozen for users, not for construction.
+        object.__setattr__(self, "skills", skills)
+        object.__setattr__(self, "edges", edges)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Skill names in insertion order."""
+        return tuple(s.name for s in self.skills)
+
+    def __len__(self) -> int:
+        return len(self.skills)
+
+    def __iter__(self) -> Iterator[Skill]:
+        return iter(self.skills)
+
+    def __contains__(self, name) -> bool:
+        return name in self.names
+
+    def __getitem__(self, name: str) -> Skill:
+        for s in self.skills:
+            if s.name == name:
+                return s
+        raise KeyError(f"no skill named {name!r} (have {list(self.names)})")
+
+    def add(self, skill: Skill) -> SkillLibrary:
+        """A new library with ``skill`` appended; ``ValueError`` if the name is taken."""
+        if skill.name in self:
+            raise ValueError(f"the library already holds a skill named {skill.name!r}")
+        return SkillLibrary(self.skills + (skill,), self.edges)
+
+    def with_edge(self, src: str, dst: str) -> SkillLibrary:
+        """A new library with the graph edge ``src -> dst`` added."""
+        return SkillLibrary(self.skills, self.edges + ((src, dst),))
+
+
+def _skill_dir(index: int, name: str) -> str:
+    # Names are free text; directory names only need to be unique and readable.
+    return f"{index:04d}-{re.sub(r'[^A-Za-z0-9_.-]', '_', name)[:40]}"
+
+
+def _write_library(directory: Path, library: SkillLibrary) -> None:
+    import jaxasm
+
+    entries = []
+    (directory / SKILLS_DIR).mkdir()
+    for i, skill in enumerate(library.skills):
+        sub = _skill_dir(i, skill.name)
+        (directory / SKILLS_DIR / sub).mkdir()
+        write_skill_files(directory / SKILLS_DIR / sub, skill)
+        entries.append({"name": skill.name, "dir": sub})
+    record = {
+        "format": LIBRARY_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "jaxasm_version": jaxasm.__version__,
+        "saved": _now(),
+        "skills": entries,
+        "edges": [list(e) for e in library.edges],
+    }
+    text = json.dumps(record, indent=2, allow_nan=False) + "\n"
+    _atomic.write_file_synced(directory / LIBRARY_JSON, text.encode())
+
+
+def _read_library(directory: Path, as_numpy: bool) -> SkillLibrary:
+    jpath = directory / LIBRARY_JSON
+    record = read_json(jpath, LIBRARY_FORMAT)
+    try:
+        entries = [(str(e["name"]), str(e["dir"])) for e in record["skills"]]
+        edges = [tuple(e) for e in record["edges"]]
+    except (KeyError, TypeError) as e:
+        raise CheckpointError(f"{jpath}: malformed ({type(e).__name__}: {e})") from None
+    skills = []
+    for name, sub in entries:
+        if not _SKILL_DIR.match(sub):
+            raise CheckpointError(f"{jpath}: bad skill directory {sub!r} for {name!r}")
+        skill = read_skill_files(directory / SKILLS_DIR / sub, as_numpy=as_numpy)
+        if skill.name != name:
+            raise CheckpointError(
+                f"{directory / SKILLS_DIR / sub}: holds skill {skill.name!r}, {jpath.name} says "
+                f"{name!r}"
+            )
+        skills.append(skill)
+    try:
+        return SkillLibrary(tuple(skills), tuple(edges))
+    except ValueError as e:
+        raise CheckpointError(f"{jpath}: {e}") from None
+
+
+def save_library(path, library: SkillLibrary) -> Path:
+    """Save ``library`` to the directory ``path`` atomically (the scheme of ``save_skill``).
+
+    The live version holds ``library.json`` (skill names, their sub-directories, edges) and
+    ``skills/NNNN-<name>/`` with each skill's ``skill.json`` and ``arrays/``.
+
+    Returns:
+        The live version directory.
+    """
+    if not isinstance(library, SkillLibrary):
+        raise TypeError(f"expected a SkillLibrary, got {type(library).__qualname__}")
+    return _atomic.save_versioned(path, lambda d: _write_library(d, library))
+
+
+def load_library(path, *, as_numpy: bool = False) -> SkillLibrary:
+    """Load a library saved by ``save_library``; every skill is checked as in ``load_skill``.
+
+    Raises:
+        CheckpointError: as ``load_skill``, for the library file or any of its skills.
+    """
+    return load_live(path, lambda d: _read_library(d, as_numpy))
+
+
+def _check_threshold(threshold) -> float:
+    t = float(threshold)
+    if not -1.0 <= t <= 1.0:
+        raise ValueError(f"threshold must lie in [-1, 1] (a correlation), got {threshold!r}")
+    return t
+
+
+def _comparable(library: SkillLibrary, params: DMPParams) -> list[Skill]:
+    shape = np.shape(params.weights)
+    return [
+        s
+        for s in library.skills
+        if isinstance(s.params, DMPParams) and np.shape(s.params.weights) == shape
+    ]
+
+
+def recognize(
+    library: SkillLibrary | Iterable[Skill], params: DMPParams, threshold: float
+) -> tuple[str | None, float]:
+    """Recognise a movement by the weight correlation of Sec. 3.7 against a library (Sec. 4.2).
+
+    Only skills whose weights have the shape of ``params.weights`` are compared (weights of other
+    basis layouts are not commensurable).
+
+    Args:
+        library: the skills to compare against.
+        params: ``DMPParams`` of the new demonstration, weights [n_dims, n_basis].
+        threshold: smallest correlation in [-1, 1] that counts as a match.
+
+    Returns:
+        ``(name, correlation)`` of the best-correlated skill when its correlation is at least
+        ``threshold``, else ``(None, correlation)`` with the best correlation found, which is
+        NaN when no skill of the library is comparable. Ties go to the earlier skill.
+    """
+    if not isinstance(library, SkillLibrary):
+        library = SkillLibrary(tuple(library))
+    if not isinstance(params, DMPParams):
+        raise ValueError(f"recognize needs DMPParams, got {type(params).__qualname__}")
+    threshold = _check_threshold(threshold)
+    if not np.all(np.isfinite(np.asarray(params.weights))):
+        raise ValueError("params.weights contain NaN or inf")
+    candidates = _comparable(library, params)
+    if not candidates:
+        return None, math.nan
+    dtype = jnp.result_type(params.weights, *(s.params.weights for s in candidates))
+    stacked = jnp.stack([jnp.asarray(s.params.weights, dtype) for s in candidates])
+    corr = jax.vmap(weight_correlation, in_axes=(None, 0))(
+        jnp.asarray(params.weights, dtype), stacked
+    )
+    best = int(jnp.argmax(corr))
+    value = float(corr[best])
+    return (candidates[best].name if value >= threshold else None), value
+
+
+def add_or_match(
+    library: SkillLibrary,
+    name: str,
+    params: DMPParams,
+    threshold: float,
+    *,
+    config=None,
+    metadata: dict | None = None,
+    section: str | None = None,
+) -> tuple[SkillLibrary, str | None, float]:
+    """Match a demonstration against the library, or add it as a new skill (Sec. 3.7, 4.2).
+
+    Args:
+        library: the motion library.
+        name: name for the new skill if it is added.
+        params: ``DMPParams`` of the demonstration.
+        threshold: correlation needed for a match, in [-1, 1].
+        config: ``DMPConfig`` of the new skill; defaults to the config of the first library skill
+            with the same weight shape (a motion library shares one basis layout), and must be
+            given when there is none.
+        metadata, section: stored with a new skill.
+
+    Returns:
+        ``(library, matched_name, correlation)``: the unchanged library and the match, or a new
+        library holding the added skill ``name`` and ``matched_name=None``; ``correlation`` as
+        in ``recognize``.
+    """
+    matched, corr = recognize(library, params, threshold)
+    if matched is not None:
+        return library, matched, corr
+    if config is None:
+        comparable = _comparable(library, params)
+        if not comparable:
+            raise ValueError(
+                "add_or_match needs config= when no skill of the library has weights of shape "
+                f"{list(np.shape(params.weights))}"
+            )
+        config = comparable[0].config
+    skill = Skill(name, config, params, metadata=dict(metadata or {}), section=section)
+    return library.add(skill), None, corr
