@@ -2,12 +2,14 @@
 
 In the style of an optax transformation: ``state = init(config, params)``; per update
 ``noisy, eps = sample(config, state, key)``, roll out ``noisy`` (batched) to get costs [K, T],
-``state = update(config, state, eps, costs)``. ``run`` wraps that loop with a progress display.
+``state = update(config, state, eps, costs)``. ``run`` wraps that loop with a progress display;
+``rollout_mesh`` / ``shard_batch`` spread the rollout batch over devices without changing it.
 """
 
 from jaxasm.pi2.algorithm import basis_vectors, init, sample, update, update_with_info
 from jaxasm.pi2.config import PI2Config, PI2Info, PI2State
 from jaxasm.pi2.loop import LearningCurve, run
+from jaxasm.pi2.sharding import batch_sharding, rollout_mesh, shard_batch
 
 __all__ = [
     "LearningCurve",
@@ -15,9 +17,12 @@ __all__ = [
     "PI2Info",
     "PI2State",
     "basis_vectors",
+    "batch_sharding",
     "init",
+    "rollout_mesh",
     "run",
     "sample",
+    "shard_batch",
     "update",
     "update_with_info",
 ]
