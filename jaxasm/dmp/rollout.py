@@ -307,7 +307,8 @@ def _rollout_shared_tau(config, params, n_steps, dt, positions_only):
 
     def apply(resp):  # [T, N + 3] -> [B, T, D]
         # Written directly as btd: XLA's CPU dot emits that layout ~4x faster than bdt + swap.
-        return jnp.einsum("tn,bdn->btd", resp, coef)
+        # HIGHEST keeps float32 on GPUs, whose default for a float32 dot is TF32 (~1e-3).
+        return jnp.einsum("tn,bdn->btd", resp, coef, precision=jax.lax.Precision.HIGHEST)
 
     if positions_only:
         return apply(resp_x)
