@@ -24,8 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import pi2_update
 from benchmarks._timing import machine_info, time_call, write_json
-from jaxasm import dmp, pi2
+from jaxasm import dmp
 
 N_DIMS, N_BASIS, N_STEPS = 7, 25, 500
 DT = 1.0 / (N_STEPS - 1)
@@ -100,35 +101,12 @@ def bench_dmp(batches, bandwidth, rate):
 
 
 def bench_pi2(ks, bandwidth):
-    d, nb, t = 12, 25, 500
     rows = []
     for k in ks:
-        cfg = pi2.PI2Config(
-            dmp.DMPConfig(d, n_basis=nb),
-            t,
-            0.002,
-            n_rollouts=k,
-            noise_std=(1.0,) * d,
-            control_cost=1e-3,
-        )
-        rng = np.random.default_rng(1)
-        params = dmp.DMPParams(
-            jnp.asarray(rng.normal(size=(d, nb)), jnp.float32),
-            jnp.zeros(d),
-            jnp.ones(d),
-            jnp.asarray(1.0),
-        )
-        state = pi2.init(cfg, params)
-        eps = jnp.asarray(rng.normal(size=(k, d, nb)), jnp.float32)
-        costs = jnp.asarray(rng.exponential(size=(k, t)), jnp.float32)
-        seconds = time_call(
-            lambda e, c, cfg=cfg, state=state: pi2.update(cfg, state, e, c).params.weights,
-            eps,
-            costs,
-            repeats=5,
-            warmup=2,
-        )
-        floor = (eps.nbytes + costs.nbytes + 2 * k * t * d * 4) / bandwidth
+        run, eps, costs = pi2_update.setup(k, control_cost=1e-3)
+        seconds = time_call(run, eps, costs, repeats=5, warmup=2)
+        a_bytes = 2 * k * pi2_update.N_STEPS * pi2_update.N_DIMS * 4  # a = G eps, out and in
+        floor = (eps.nbytes + costs.nbytes + a_bytes) / bandwidth
         rows.append(
             {
                 "what": "PI2 update (12x25, 500 steps)",

@@ -23,7 +23,8 @@ N_DIMS, N_BASIS, N_STEPS, DT = 12, 25, 500, 0.002
 DEFAULT_JSON = "benchmarks/results/pi2_update.json"
 
 
-def bench(k: int, control_cost: float, repeats: int) -> float:
+def setup(k: int, control_cost: float):
+    """(update function of (eps, costs), eps [K, 12, 25], costs [K, 500]) on random inputs."""
     cfg = pi2.PI2Config(
         DMPConfig(N_DIMS, n_basis=N_BASIS),
         N_STEPS,
@@ -46,6 +47,12 @@ def bench(k: int, control_cost: float, repeats: int) -> float:
     def run(eps, costs):
         return pi2.update(cfg, state, eps, costs).params.weights
 
+    return run, eps, costs
+
+
+def bench(k: int, control_cost: float, repeats: int) -> float:
+    """Median seconds of one update at K rollouts."""
+    run, eps, costs = setup(k, control_cost)
     return time_call(run, eps, costs, repeats=repeats, warmup=2)
 
 

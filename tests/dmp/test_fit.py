@@ -17,6 +17,17 @@ from jaxasm.dmp import (
 )
 
 
+def _numpy_ats_target(cfg, pos, dt, s, tau):
+    """ATS f_target (corrected Eq. 3.7) with central-difference derivatives, float64 NumPy."""
+    vel = np.gradient(pos, dt, axis=0)
+    acc = np.gradient(vel, dt, axis=0)
+    return (
+        (tau**2 * acc + cfg.damping * tau * vel) / cfg.K
+        - (pos[-1] - pos)
+        + (pos[-1] - pos[0]) * s[:, None]
+    )
+
+
 def _numpy_phase(cfg, n, dt):
     tau = (n - 1) * dt
     return np.exp(-cfg.alpha * np.arange(n) * dt / tau), tau
@@ -42,13 +53,7 @@ def test_lwr_weights_match_numpy_reference(demo_2d, x64):
     cfg = DMPConfig(2, n_basis=15)
     n = len(pos)
     s, tau = _numpy_phase(cfg, n, dt)
-    vel = np.gradient(pos, dt, axis=0)
-    acc = np.gradient(vel, dt, axis=0)
-    target = (
-        (tau**2 * acc + cfg.damping * tau * vel) / cfg.K
-        - (pos[-1] - pos)
-        + (pos[-1] - pos[0]) * s[:, None]
-    )
+    target = _numpy_ats_target(cfg, pos, dt, s, tau)
     c, h = basis_centers_widths(cfg)
     ref = np.empty((2, 15))
     for i in range(15):  # weighted least squares of f ~ theta_i s under weights psi_i(s)
@@ -70,13 +75,7 @@ def test_ridge_weights_match_numpy_least_squares(demo_2d):
         c, h = basis_centers_widths(cfg)
         psi = np.exp(-h[None] * (s[:, None] - c[None]) ** 2)
         g = psi * s[:, None] / psi.sum(1, keepdims=True)
-        vel = np.gradient(pos, dt, axis=0)
-        acc = np.gradient(vel, dt, axis=0)
-        target = (
-            (tau**2 * acc + cfg.damping * tau * vel) / cfg.K
-            - (pos[-1] - pos)
-            + (pos[-1] - pos[0]) * s[:, None]
-        )
+        target = _numpy_ats_target(cfg, pos, dt, s, tau)
         ref = np.linalg.solve(g.T @ g + 1e-8 * np.eye(12), g.T @ target).T
         out = fit(cfg, pos, dt, method="ridge").weights
         np.testing.assert_allclose(out, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
