@@ -7,6 +7,13 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache")
 )
 
+# MJX on CPU needs --xla_cpu_use_fusion_emitters=false (thousands of times faster steps; see
+# jaxasm/sim/xla_flags.py). XLA reads XLA_FLAGS when the first backend is created, so this must
+# run before any test touches JAX; a user's own setting of the flag is kept.
+from jaxasm.sim.xla_flags import enable_mjx_cpu_flags  # noqa: E402
+
+enable_mjx_cpu_flags()
+
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -1,0 +1,109 @@
+"""Small rotation helpers: Hamilton quaternions ``[w, x, y, z]``, world-frame angular velocity.
+
+Conventions (DESIGN.md): ``q_dot = 1/2 (0, omega) (x) q`` with ``omega`` in the world frame, and
+``q`` and ``-q`` are the same orientation, so errors are taken the short way.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def quat_mul(a, b):
+    """Hamilton product ``a (x) b`` of [..., 4] quaternions."""
+    aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
+    bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
+    return jnp.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q):
+    """Conjugate (inverse of a unit quaternion), [..., 4]."""
+    return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
+
+
+def quat_to_mat(q):
+    """Rotation matrix [..., 3, 3] of unit quaternions [..., 4]."""
+    w, x, y, z = jnp.moveaxis(q, -1, 0)
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def mat_to_quat(r):
+    """Unit quaternion [4] (w >= 0) of a rotation matrix [3, 3] (Shepperd's method, jit-safe)."""
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    cands = jnp.stack(
+        [
+            jnp.stack([1 + trace, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]),
+            jnp.stack(
+                [
+                    r[2, 1] - r[1, 2],
+                    1 + r[0, 0] - r[1, 1] - r[2, 2],
+                    r[0, 1] + r[1, 0],
+                    r[0, 2] + r[2, 0],
+                ]
+            ),
+            jnp.stack(
+                [
+                    r[0, 2] - r[2, 0],
+                    r[0, 1] + r[1, 0],
+                    1 - r[0, 0] + r[1, 1] - r[2, 2],
+                    r[1, 2] + r[2, 1],
+                ]
+            ),
+            jnp.stack(
+                [
+                    r[1, 0] - r[0, 1],
+                    r[0, 2] + r[2, 0],
+                    r[1, 2] + r[2, 1],
+                    1 - r[0, 0] - r[1, 1] + r[2, 2],
+                ]
+            ),
+        ]
+    )
+    diag = jnp.stack([trace, r[0, 0], r[1, 1], r[2, 2]])
+    q = cands[jnp.argmax(diag)]
+    q = q / jnp.linalg.norm(q)
+    return jnp.where(q[0] < 0, -q, q)
+
+
+def yaw_quat(angle):
+    """Quaternion [..., 4] of a rotation by ``angle`` about world z."""
+    half = 0.5 * angle
+    zero = jnp.zeros_like(half)
+    return jnp.stack([jnp.cos(half), zero, zero, jnp.sin(half)], axis=-1)
+
+
+def orientation_error(q_des, q):
+    """Orientation error e_o [3] (world frame) that rotates ``q`` towards ``q_des``.
+
+    e_o = 2 vec(q_des (x) q*), with the sign of ``q_des (x) q*`` chosen so that its scalar part is
+    non-negative (the short way). For small errors it is the rotation vector; it is the
+    quaternion feedback term of Yuan (1988) used in Sec. 4.2.2 and Eq. (5.7) (there with the
+    factor 2 absorbed in the gain).
+
+    Args:
+        q_des: [4] desired unit quaternion.
+        q: [4] current unit quaternion.
+    """
+    err = quat_mul(q_des, quat_conj(q))
+    err = jnp.where(err[..., :1] < 0, -err, err)
+    return 2.0 * err[..., 1:]
+
+
+def rotate(q, v):
+    """Rotate vectors v [..., 3] by unit quaternions q [..., 4]."""
+    return jnp.einsum("...ij,...j->...i", quat_to_mat(q), v)

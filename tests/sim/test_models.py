@@ -1,0 +1,162 @@
+"""Every MJCF in models/ loads in MuJoCo and MJX; each scene steps alike in both (same solver).
+
+MJX vs MuJoCo agreement: from the ``home`` keyframe both simulators run the same stateless
+posture controller (Eq. 5.6 with qd_d = qdd_d = 0, the shoulder yaw target swinging by 0.03 rad
+at 2.5 Hz so the arm moves) for ``HORIZON`` physics steps with Euler / Newton / 4 iterations.
+MJX runs in float32, MuJoCo in float64, so they agree to float32 round-off amplified by the
+dynamics: we require max |qpos_mjx - qpos_mujoco| <= ``QPOS_TOL`` (m or rad, quaternion
+components included) and every sensor within ``SENSOR_RTOL`` of its largest magnitude over
+the run (plus ``SENSOR_ATOL``). Measured (2-core CPU, jax 0.10.2, mujoco-mjx 3.17.0): max |dq|
+1.5e-6 (flashlight), 7e-7 (drill), 1.1e-4 (pool: the cue weld and the ball), 2e-5 (box:
+chopsticks pinched by pads), 3.5e-7 (head); worst sensor at 1-7 % of its tolerance.
+"""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+from sim_testing import SCENE_NAMES, compile_fast
+
+from jaxasm import sim
+from jaxasm.sim import control
+
+MODELS = Path(sim.scene_path("flashlight")).parent
+HORIZON = 150  # physics steps (0.3 s)
+QPOS_TOL = 2e-3
+SENSOR_RTOL, SENSOR_ATOL = 0.05, 0.05
+SWING = 0.03  # rad, amplitude of the shoulder-yaw target
+FREQ = 2.5  # Hz
+
+
+@pytest.mark.parametrize("path", sorted(MODELS.glob("*.xml")), ids=lambda p: p.name)
+def test_model_loads_and_puts(path):
+    """Each file compiles in MuJoCo and passes mjx.put_model (no unsupported geom pair etc.)."""
+    mj_model = mujoco.MjModel.from_xml_path(str(path))
+    mjx.put_model(mj_model)
+    if path.name.endswith("_scene.xml"):
+        assert mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_KEY, "home") >= 0
+        assert mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+        assert mj_model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+
+
+def test_scenes_include_the_robot_file():
+    """Scenes compose arm7_hand.xml / chopsticks.xml through <include>, not by copying it."""
+    for name in SCENE_NAMES:
+        text = sim.scene_path(name).read_text()
+        assert (
+            '<include file="arm7_hand.xml"/>' in text or '<include file="chopsticks.xml"/>' in text
+        )
+        assert '<body name="arm_base"' not in text
+
+
+def _base_ctrl(spec, mj_model, t):
+    """Keyframe ctrl; in the chopstick scene the z servos swing by 1 cm so the tools move."""
+    base = np.asarray(mj_model.key_ctrl[spec.home_key], np.float64)
+    if spec.has_arm:
+        return base
+    lib = jnp if isinstance(t, jax.Array) else np
+    swing = np.zeros(spec.nu)
+    for i in range(spec.nu):
+        if mj_model.actuator(i).name.endswith("_z"):
+            swing[i] = 0.01
+    return base + swing * lib.sin(2 * np.pi * FREQ * t * spec.timestep)
+
+
+def _targets(spec, mj_model, t):
+    """Arm posture target at physics step t (NumPy or JAX t)."""
+    home = np.asarray(mj_model.key_qpos[spec.home_key])[list(spec.arm_qpos)]
+    swing = np.zeros(7)
+    swing[0] = SWING
+    lib = jnp if isinstance(t, jax.Array) else np
+    return home + swing * lib.sin(2 * np.pi * FREQ * t * spec.timestep)
+
+
+def _mujoco_run(spec, mj_model):
+    """float64 MuJoCo run of the posture controller; qpos and sensordata per step."""
+    m, d = mj_model, mujoco.MjData(mj_model)
+    mujoco.mj_resetDataKeyframe(m, d, spec.home_key)
+    mujoco.mj_forward(m, d)
+    g = jax.tree.map(np.asarray, control.default_arm_gains())
+    fg = jax.tree.map(np.asarray, control.default_finger_gains())
+    qs, sds = [], []
+    for t in range(HORIZON):
+        ctrl = _base_ctrl(spec, m, t)
+        if spec.has_arm:
+            qa, va = list(spec.arm_qpos), list(spec.arm_dof)
+            qd = d.qvel[va]
+            tau = d.qfrc_bias[va] + m.dof_damping[va] * qd
+            tau += g.kp * (_targets(spec, m, t) - d.qpos[qa]) - g.kd * qd
+            ctrl[list(spec.arm_act)] = tau
+            qf, vf = list(spec.finger_qpos), list(spec.finger_dof)
+            ctrl[list(spec.finger_act)] = (
+                fg.kp * (0 - d.qpos[qf]) - fg.kd * d.qvel[vf] + (d.qfrc_bias[vf])
+            )
+            s, vs = spec.spread_qpos, spec.spread_dof
+            ctrl[spec.spread_act] = (
+                fg.kp_spread * (0 - d.qpos[s]) - fg.kd_spread * d.qvel[vs] + d.qfrc_bias[vs]
+            )
+        d.ctrl[:] = ctrl
+        mujoco.mj_step(m, d)
+        qs.append(d.qpos.copy())
+        sds.append(d.sensordata.copy())
+    return np.array(qs), np.array(sds)
+
+
+def _initial_data(spec, mj_model):
+    """MuJoCo's home state after mj_forward, and its MJX copy (saves compiling mjx.forward)."""
+    d = mujoco.MjData(mj_model)
+    mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
+    mujoco.mj_forward(mj_model, d)
+    return mjx.put_data(mj_model, d)
+
+
+def _mjx_run_fn(spec, mj_model):
+    def run(model, data):
+        state = sim.SimState(data, jnp.zeros((), bool))
+
+        def body(state, t):
+            base = _base_ctrl(spec, mj_model, t).astype(state.data.qpos.dtype)
+            if spec.has_arm:
+                ctrl = control.posture_ctrl(
+                    spec, model, state.data, base, _targets(spec, mj_model, t)
+                )
+            else:
+                ctrl = base
+            state = sim.step(spec, model, state, ctrl)
+            return state, (state.data.qpos, state.data.sensordata)
+
+        final, (qpos, sd) = jax.lax.scan(body, state, jnp.arange(HORIZON))
+        return qpos, sd, final.diverged
+
+    return run
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("name", SCENE_NAMES)
+def test_mjx_matches_mujoco(scene_loader, name):
+    spec, mj_model, model = scene_loader(name)
+    data = _initial_data(spec, mj_model)
+    run = compile_fast(_mjx_run_fn(spec, mj_model), model, data)
+    qpos, sd, diverged = jax.device_get(run(model, data))
+    ref_q, ref_sd = _mujoco_run(spec, mj_model)
+    assert not diverged
+    assert np.all(np.isfinite(qpos)) and qpos.shape == (HORIZON, spec.nq)
+    q_err = np.abs(qpos - ref_q).max()
+    ratio = []  # per sensor: max error over its components and steps / its tolerance
+    for adr, dim in zip(spec.sensor_adr, spec.sensor_dim):
+        err = np.abs(sd[:, adr : adr + dim] - ref_sd[:, adr : adr + dim]).max()
+        scale = np.abs(ref_sd[:, adr : adr + dim]).max()
+        ratio.append(err / (SENSOR_RTOL * scale + SENSOR_ATOL))
+    sd_err, worst = max(ratio), int(np.argmax(ratio))
+    moved = np.abs(ref_q - ref_q[0]).max()
+    print(
+        f"{name}: max|dq| {q_err:.2e}, sensor err/tol {sd_err:.2f} "
+        f"(worst {spec.sensor_names[worst]}), motion {moved:.3f}"
+    )
+    assert moved > 1e-3  # the comparison is not between two standing-still runs
+    assert q_err <= QPOS_TOL
+    assert sd_err <= 1.0
