@@ -31,6 +31,7 @@ from jaxasm import dmp
 N_DIMS, N_BASIS, N_STEPS = 7, 25, 500
 DT = 1.0 / (N_STEPS - 1)
 DEFAULT_JSON = "benchmarks/results/gpu.json"
+SECTIONS = ("dmp", "pi2", "sim", "pi2_tasks", "gp")
 # Ceilings used for the floors; measure_ceilings() replaces them with numbers read on the device.
 BANDWIDTH = 3.0e12  # bytes/s (H100 SXM device-to-device copy, read + write)
 FP32_RATE = 5.0e13  # flop/s (H100 float32, non-tensor-core)
@@ -124,13 +125,19 @@ def optional_rows(module, function, *args):
     """Rows from ``module.function(*args)`` when that benchmark module exists, else a note."""
     if importlib.util.find_spec(module) is None:
         return [{"what": f"{module}: not present, skipped"}]
-    return getattr(importlib.import_module(module), function)(*args)
+    fn = getattr(importlib.import_module(module), function, None)
+    if fn is None:
+        return [{"what": f"{module}.{function}: not present, skipped"}]
+    return fn(*args)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", default=DEFAULT_JSON)
     parser.add_argument("--max-batch", type=int, default=1_000_000)
+    parser.add_argument(
+        "--only", nargs="*", choices=SECTIONS, default=list(SECTIONS), help="sections to run"
+    )
     args = parser.parse_args(argv)
     bandwidth, rate = measure_ceilings()
     print(
@@ -139,26 +146,35 @@ def main(argv=None) -> int:
         flush=True,
     )
     batches = [b for b in (1_000, 10_000, 100_000, 1_000_000) if b <= args.max_batch]
-    rows = bench_dmp(batches, bandwidth, rate)
-    rows += bench_pi2((10_000, 100_000), bandwidth)
-    rows += optional_rows("benchmarks.sim_throughput", "gpu_rows", bandwidth)
-    rows += optional_rows("benchmarks.gp_fit", "gpu_rows")
+    report = {
+        "benchmark": "gpu",
+        "machine": machine_info(),
+        "ceilings": {"bandwidth_bytes_per_s": bandwidth, "fp32_flop_per_s": rate},
+        "rows": [],
+    }
+    sections = {
+        "dmp": lambda: bench_dmp(batches, bandwidth, rate),
+        "pi2": lambda: bench_pi2((10_000, 100_000), bandwidth),
+        "sim": lambda: optional_rows("benchmarks.sim_throughput", "gpu_rows", bandwidth),
+        "pi2_tasks": lambda: [
+            row
+            for task in ("pool", "box_flip")
+            for row in optional_rows(f"benchmarks.pi2_{task}", "gpu_rows")
+        ],
+        "gp": lambda: optional_rows("benchmarks.gp_fit", "gpu_rows"),
+    }
+    for name in SECTIONS:
+        if name in args.only:
+            print(f"section {name}", file=sys.stderr, flush=True)
+            report["rows"] += sections[name]()
+            write_json(args.json, report)  # what ran survives a later section's failure
     print(f"{'what':<44} {'batch':>9} {'seconds':>10} {'per s':>12} {'x floor':>8}")
-    for r in rows:
+    for r in report["rows"]:
         if "seconds" not in r:
             print(r["what"])
             continue
         ratio = f"{r['vs_floor']:8.1f}" if r.get("vs_floor") else "       -"
         print(f"{r['what']:<44} {r['batch']:>9} {r['seconds']:>10.4g} {r['per_s']:>12.4g} {ratio}")
-    write_json(
-        args.json,
-        {
-            "benchmark": "gpu",
-            "machine": machine_info(),
-            "ceilings": {"bandwidth_bytes_per_s": bandwidth, "fp32_flop_per_s": rate},
-            "rows": rows,
-        },
-    )
     return 0
 
 

@@ -12,9 +12,10 @@ For each scene of ``jaxasm.sim.SCENES`` and each batch size (1, 64, 1024):
   one MjData per CPU thread (batch 1: a plain ``mj_step`` loop); ``mujoco_steps_per_s``.
 
 ``--flag-check`` also measures, in subprocesses, what ``--xla_cpu_use_fusion_emitters=false``
-does: one MJX scene at batch 1 and 64 with the flag forced on (XLA's default) and off, and the
-pure-JAX DMP ``rollout_batch`` at batch 10,000 with and without it (the flag is set only in
-processes that run MJX because it slows the DMP code down).
+does: the box scene at batch 1 and 64 (one step per call) with the fusion emitters forced on
+(XLA's default) and off, both with the scheduler flag of ``jaxasm.sim.xla_flags`` (without it
+batched MJX can hang), and the pure-JAX DMP ``rollout_batch`` at batch 10,000 with and without
+the flags (see ``jaxasm/sim/xla_flags.py`` for the measured hang rates).
 
 Timings exclude compilation; MJX results are waited for (``block_until_ready``). The CPU is
 shared with other work on this machine: read the numbers as order-of-magnitude.
@@ -210,16 +211,60 @@ def flag_check(scene: str, batches: list[int], timeout: float) -> dict:
     return out
 
 
+def _data_bytes_per_env(mj_model) -> int:
+    """Bytes of one environment's ``mjx.Data`` (every leaf), the state a step reads and writes."""
+    data = mjx.make_data(mj_model)
+    return sum(x.nbytes for x in jax.tree.leaves(data) if hasattr(x, "nbytes"))
+
+
+def gpu_rows(bandwidth: float, scenes=("pool", "box"), batches=(1024, 4096, 16384)) -> list[dict]:
+    """Rows for ``benchmarks.gpu``: MJX env-steps/s on the accelerator, native MuJoCo alongside.
+
+    Floor: one ``mjx.Data`` per environment read and written once per step over the measured
+    memory bandwidth (a lower bound on the memory traffic of any step that keeps the state in
+    device memory; the contact and constraint work on top of it is what the ratio shows).
+    Native MuJoCo runs ``mujoco.rollout`` over the host's CPU threads at the same batch.
+    """
+    rows = []
+    for scene in scenes:
+        spec, mj_model = sim.load_scene(scene)
+        per_env = _data_bytes_per_env(mj_model)
+        for batch in batches:
+            log(f"gpu: MJX {scene} batch {batch}")
+            r = bench_mjx(spec, mj_model, batch, repeats=3, steps=20)
+            m = bench_mujoco(spec, mj_model, batch, repeats=1)
+            seconds = r["mjx_seconds_per_call"] / r["mjx_steps_per_call"]
+            floor = 2 * per_env * batch / bandwidth
+            rows.append(
+                {
+                    "what": f"MJX {scene} env-steps",
+                    "batch": batch,
+                    "seconds": seconds,
+                    "per_s": r["mjx_steps_per_s"],
+                    "floor_s": floor,
+                    "vs_floor": seconds / floor,
+                    "compile_s": r["mjx_compile_s"],
+                    "finite": r["mjx_finite"],
+                    "data_bytes_per_env": per_env,
+                    "mujoco_steps_per_s": m["mujoco_steps_per_s"],
+                    "mujoco_threads": m["mujoco_threads"],
+                    "mjx_over_mujoco": r["mjx_steps_per_s"] / m["mujoco_steps_per_s"],
+                }
+            )
+    return rows
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="batches 1 and 64 only")
     parser.add_argument("--json", default=DEFAULT_JSON)
     parser.add_argument("--scenes", nargs="*", default=list(sim.SCENES))
+    parser.add_argument("--batches", type=int, nargs="*", default=None)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--flag-check", action="store_true")
     parser.add_argument("--flag-timeout", type=float, default=900.0)
     args = parser.parse_args(argv)
-    batches = (1, 64) if args.quick else BATCHES
+    batches = args.batches or ((1, 64) if args.quick else BATCHES)
     log(f"XLA flag in effect: {FLAG_IN_EFFECT} (XLA_FLAGS={os.environ.get('XLA_FLAGS')!r})")
     results = {}
     report = {

@@ -68,13 +68,18 @@ class MinimizeState(NamedTuple):
     failed: jax.Array
 
 
+def _steepest(grad):
+    """-grad scaled to norm <= 1 (optax's first L-BFGS step)."""
+    gnorm = jnp.linalg.norm(grad)
+    return -grad * jnp.minimum(1.0, 1.0 / jnp.maximum(gnorm, jnp.finfo(grad.dtype).tiny))
+
+
 def _direction(lbfgs, lbfgs_state, grad, x):
     """(p, slope, new lbfgs state): -H grad, or scaled steepest descent if that is not downhill."""
     pre, new_state = lbfgs.update(grad, lbfgs_state, x)
     p = -pre
     slope = jnp.vdot(grad, p)
-    gnorm = jnp.linalg.norm(grad)
-    fallback = -grad * jnp.minimum(1.0, 1.0 / jnp.maximum(gnorm, jnp.finfo(grad.dtype).tiny))
+    fallback = _steepest(grad)
     bad = ~(jnp.isfinite(slope) & (slope < 0))
     p = jnp.where(bad, fallback, p)
     return p, jnp.where(bad, jnp.vdot(grad, fallback), slope), new_state
@@ -179,9 +184,14 @@ def run(
         moved = best_value < s.value
         p, slope, lbfgs_new = _direction(lbfgs, s.lbfgs, best_grad, best_x)
         # A pair without positive curvature (Wolfe not reached) would break the positive definite
-        # inverse-Hessian estimate: restart the memory from this point instead.
+        # inverse-Hessian estimate: restart the memory from this point instead. (What
+        # lbfgs.update(g, lbfgs.init(x), x) returns, written out to keep the traced loop small.)
         curv = jnp.vdot(best_x - s.x, best_grad - s.grad)
-        p_reset, slope_reset, lbfgs_reset = _direction(lbfgs, lbfgs.init(best_x), best_grad, best_x)
+        p_reset = _steepest(best_grad)
+        slope_reset = jnp.vdot(best_grad, p_reset)
+        lbfgs_reset = lbfgs.init(best_x)._replace(
+            count=jnp.ones_like(s.lbfgs.count), params=best_x, updates=best_grad
+        )
         reset = ~(curv > 0)
         p = jnp.where(reset, p_reset, p)
         slope = jnp.where(reset, slope_reset, slope)

@@ -14,16 +14,23 @@ predictive variance returned is that of the latent f; the variance of a new nois
 is ``var + model.noise_variance``.
 
 Hyperparameters (sigma_f^2, sigma_n^2, l_1..l_d) are found by maximising the log marginal
-likelihood over their logarithms (so they stay positive) with ``optax.lbfgs`` and its zoom line
-search, using an analytic gradient (-1/2 tr((alpha alpha^T - K_y^-1) dK_y/dtheta), Rasmussen &
-Williams Eq. 5.9) instead of differentiating through the Cholesky factorisation. Several starts
-(one from the data, the rest random around it) run batched with ``vmap``; all outputs form one
-``vmap``-ed program.
+likelihood over their logarithms (so they stay positive) by L-BFGS: optax's L-BFGS direction
+(``optax.scale_by_lbfgs``) with a strong-Wolfe line search written for vmap
+(:mod:`jaxasm.gp.optimize` says why ``optax.lbfgs``'s own zoom line search is not used under
+vmap), and an analytic gradient -1/2 tr((alpha alpha^T - K_y^-1) dK_y/dphi) (Rasmussen &
+Williams Eq. 5.9) with K_y^-1 from a GEMM-based inverse of L (:mod:`jaxasm.gp.linalg`), instead
+of differentiating through the Cholesky factorisation. Several starts (one derived from the
+data, the others random around it) are screened batched with ``vmap``; all outputs form one
+vmapped program.
 
 Numerics: float64 when ``jax_enable_x64`` is on (the default dtype otherwise). A jitter
-``jitter * sigma_f^2`` is added to the diagonal before every Cholesky factorisation and multiplied
-by 10 (up to ``MAX_JITTER_TRIES`` times) while the factor is not finite; the jitter used is stored
-in the model and counts as extra noise in alpha and the likelihood.
+``jitter * sigma_f^2`` (``JITTER``, keyed by dtype) is added to the diagonal before every
+Cholesky factorisation. When the factorisation fails, :func:`condition` and
+:func:`log_marginal_likelihood` multiply the jitter by 10 (up to ``MAX_JITTER_TRIES`` times)
+until it succeeds; the jitter used is stored in the model and counts as extra noise in alpha and
+the likelihood. Inside the optimiser a failed factorisation makes the objective +inf, so the line
+search backs off to better-conditioned hyperparameters (a retry loop there would cost about as
+much as the factorisation itself).
 """
 
 from __future__ import annotations
@@ -106,10 +113,11 @@ class FitInfo(NamedTuple):
 
     Attributes:
         n_iter: [] or [m] L-BFGS iterations of the start that was kept (screening included).
-        n_eval: [] or [m] objective evaluations of that start (value and gradient).
-        converged: [] or [m] True when a tolerance (not ``max_iter``) ended the run.
+        n_eval: [] or [m] objective evaluations of that start (value and gradient). Under vmap
+            every output runs as many loop steps as the slowest one.
+        converged: [] or [m] True when ``gtol`` or ``ftol`` (not ``max_iter``) ended the run.
         start_log_marginal_likelihoods: [R] or [m, R] log likelihood of every start after the
-            screening iterations (the best one is continued).
+            screening iterations (the best one is continued); with one start, its initial value.
         best_start: [] or [m] index of the start that was kept (0 is the data-derived start).
     """
 
@@ -433,14 +441,20 @@ def _screen_and_polish(x, y, offset, starts, settings: Settings, screen_iter, ji
     args = (x, y, offset, jitter)
     screen = settings._replace(max_iter=screen_iter)
 
-    def screen_one(theta):
-        state = lbfgs.init(_objective, theta, *args, settings=screen, memory_size=memory)
-        return lbfgs.run(_objective, state, *args, settings=screen, memory_size=memory)
+    def start(theta):
+        return lbfgs.init(_objective, theta, *args, settings=screen, memory_size=memory)
 
-    screened = jax.vmap(screen_one)(starts)
-    values = jnp.where(jnp.isfinite(screened.best_value), screened.best_value, jnp.inf)
-    best = jnp.argmin(values)
-    state = jax.tree.map(lambda a: a[best], screened)
+    if starts.shape[0] == 1:  # no screening stage: one loop to trace and compile
+        state = start(starts[0])
+        values = jnp.where(jnp.isfinite(state.value), state.value, jnp.inf)[None]
+        best = jnp.zeros((), jnp.int32)
+    else:
+        screened = jax.vmap(
+            lambda t: lbfgs.run(_objective, start(t), *args, settings=screen, memory_size=memory)
+        )(starts)
+        values = jnp.where(jnp.isfinite(screened.best_value), screened.best_value, jnp.inf)
+        best = jnp.argmin(values)
+        state = jax.tree.map(lambda a: a[best], screened)
     state = lbfgs.run(_objective, state, *args, settings=settings, memory_size=memory)
     theta, _, info = lbfgs.result(state)
     log_params = jnp.clip(theta, -LOG_BOUND, LOG_BOUND) + offset

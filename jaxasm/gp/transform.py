@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxasm._validate import check_finite, check_int
+from jaxasm._validate import check_finite, check_int, is_concrete
 from jaxasm.dmp import matrix_to_quat, quat_multiply, rotation_vector
 from jaxasm.dmp.quaternion import check_unit_quaternions, quat_conjugate, quat_exp, short_way
 
@@ -156,8 +156,12 @@ def _levenberg_marquardt(residual, params, n_iter: int):
 
     def body(_, carry):
         ps, cost, lam = carry
-        r = residual(ps, zero)
-        jac = jax.jacfwd(lambda d: residual(ps, d))(zero)  # [r, 6k]
+
+        def with_aux(d):
+            r = residual(ps, d)
+            return r, r
+
+        jac, r = jax.jacfwd(with_aux, has_aux=True)(zero)  # [r, 6k] and the residuals [r]
         jtj = jac.T @ jac
         jtr = jac.T @ r
         damp = lam * (jnp.diagonal(jtj) + 1e-12)
@@ -176,18 +180,26 @@ def _levenberg_marquardt(residual, params, n_iter: int):
     return params, cost
 
 
-def _info(err: jax.Array, cost) -> LMInfo:
+def _info(err: jax.Array, cost, weights: jax.Array | None = None) -> LMInfo:
+    """RMS errors over the poses (weighted by ``weights`` [n] when given)."""
+    w = jnp.ones(err.shape[0], err.dtype) if weights is None else weights
+    total = jnp.sum(w)
     return LMInfo(
-        rms_translation=jnp.sqrt(jnp.mean(jnp.sum(err[:, :3] ** 2, axis=-1))),
-        rms_rotation=jnp.sqrt(jnp.mean(jnp.sum(err[:, 3:] ** 2, axis=-1))),
+        rms_translation=jnp.sqrt(jnp.sum(w * jnp.sum(err[:, :3] ** 2, axis=-1)) / total),
+        rms_rotation=jnp.sqrt(jnp.sum(w * jnp.sum(err[:, 3:] ** 2, axis=-1)) / total),
         cost=cost,
     )
 
 
-def _kabsch(src: jax.Array, dst: jax.Array) -> RigidTransform:
-    """Least-squares R, t with dst ~ R src + t (points [n, 3])."""
-    mu_s, mu_d = jnp.mean(src, axis=0), jnp.mean(dst, axis=0)
-    cov = (dst - mu_d[None, :]).T @ (src - mu_s[None, :])
+def _wmean(a: jax.Array, w: jax.Array) -> jax.Array:
+    """Weighted mean over the first axis of a [n, k] with weights w [n]."""
+    return jnp.sum(a * w[:, None], axis=0) / jnp.sum(w)
+
+
+def _kabsch(src: jax.Array, dst: jax.Array, w: jax.Array) -> RigidTransform:
+    """Weighted least-squares R, t with dst ~ R src + t (points [n, 3], weights [n])."""
+    mu_s, mu_d = _wmean(src, w), _wmean(dst, w)
+    cov = ((dst - mu_d[None, :]) * w[:, None]).T @ (src - mu_s[None, :])
     u, _, vt = jnp.linalg.svd(cov)
     sign = jnp.sign(jnp.linalg.det(u @ vt))
     sign = jnp.where(sign == 0, 1.0, sign)
@@ -196,31 +208,35 @@ def _kabsch(src: jax.Array, dst: jax.Array) -> RigidTransform:
     return RigidTransform(quat, mu_d - quat_rotate(quat, mu_s))
 
 
-def _average_quat(quats: jax.Array) -> jax.Array:
-    """Chordal mean of unit quaternions [n, 4] (signs aligned with the first)."""
-    signs = jnp.where(jnp.sum(quats * quats[:1], axis=-1, keepdims=True) < 0, -1.0, 1.0)
-    mean = jnp.sum(quats * signs, axis=0)
+def _average_quat(quats: jax.Array, w: jax.Array) -> jax.Array:
+    """Weighted chordal mean of unit quaternions [n, 4] (signs aligned with the heaviest)."""
+    ref = quats[jnp.argmax(w)]
+    signs = jnp.where(jnp.sum(quats * ref[None, :], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    mean = jnp.sum(quats * signs * w[:, None], axis=0)
     return short_way(mean / jnp.linalg.norm(mean))
 
 
-def _initial_guess(pred: RigidTransform, obs: RigidTransform, side: str) -> RigidTransform:
+def _initial_guess(pred: RigidTransform, obs: RigidTransform, w: jax.Array, side: str):
+    """Closed-form start: weighted Kabsch on the positions (left side; with fewer than three
+    poses the mean relative orientation instead), or the mean of pred_i^-1 o obs_i (right)."""
     n = pred.translation.shape[0]
     if side == "left":
-        guess = _kabsch(pred.translation, obs.translation)
-        if n < 3:  # positions alone do not fix the rotation: use the orientations
-            quat = _average_quat(quat_multiply(obs.quat, quat_conjugate(pred.quat)))
-            mean_rot = jnp.mean(quat_rotate(jnp.broadcast_to(quat, (n, 4)), pred.translation), 0)
-            guess = RigidTransform(quat, jnp.mean(obs.translation, 0) - mean_rot)
-        return guess
-    # right: obs_i = pred_i o H  =>  H = pred_i^-1 o obs_i for every i
-    local = compose(inverse(pred), obs)
-    return RigidTransform(_average_quat(local.quat), jnp.mean(local.translation, axis=0))
+        if n >= 3:
+            return _kabsch(pred.translation, obs.translation, w)
+        quat = _average_quat(quat_multiply(obs.quat, quat_conjugate(pred.quat)), w)
+        rotated = quat_rotate(jnp.broadcast_to(quat, (n, 4)), pred.translation)
+        return RigidTransform(quat, _wmean(obs.translation - rotated, w))
+    local = compose(inverse(pred), obs)  # obs_i = pred_i o H  =>  H = pred_i^-1 o obs_i
+    return RigidTransform(_average_quat(local.quat, w), _wmean(local.translation, w))
+
+
+_initial_guess_jit = jax.jit(_initial_guess, static_argnames=("side",))
 
 
 @functools.partial(jax.jit, static_argnames=("side", "n_iter"))
-def _fit_fixed(pred, obs, init, side, rotation_weight, n_iter):
+def _fit_fixed(pred, obs, h0, weights, side, rotation_weight, n_iter):
     n = pred.translation.shape[0]
-    h0 = _initial_guess(pred, obs, side) if init is None else init
+    sqrt_w = jnp.sqrt(weights)[:, None]
 
     def predicted(h):
         hb = broadcast(h, n)
@@ -229,10 +245,11 @@ def _fit_fixed(pred, obs, init, side, rotation_weight, n_iter):
     def residual(ps, delta):
         (h,) = ps
         h = compose(h, exp_delta(delta[:6]))
-        return _weighted(pose_error(predicted(h), obs), rotation_weight).reshape(-1)
+        err = _weighted(pose_error(predicted(h), obs), rotation_weight)
+        return (err * sqrt_w).reshape(-1)
 
     (h,), cost = _levenberg_marquardt(residual, (h0,), n_iter)
-    return h, _info(pose_error(predicted(h), obs), cost)
+    return h, _info(pose_error(predicted(h), obs), cost, weights)
 
 
 def _check_poses(name: str, pose: RigidTransform, n: int | None = None) -> int:
@@ -265,6 +282,18 @@ def _as_transform(h: RigidTransform) -> RigidTransform:
     return RigidTransform(jnp.asarray(h.quat, dtype), jnp.asarray(h.translation, dtype))
 
 
+def _check_weights(weights, n: int, dtype) -> jax.Array:
+    if weights is None:
+        return jnp.ones(n, dtype)
+    if np.shape(weights) != (n,):
+        raise ValueError(f"weights must have shape [{n}], got {list(np.shape(weights))}")
+    if is_concrete(weights):
+        w = np.asarray(weights, np.float64)
+        if not (np.all(np.isfinite(w)) and np.all(w >= 0) and np.sum(w) > 0):
+            raise ValueError("weights must be finite and >= 0, with a positive sum")
+    return jnp.asarray(weights, dtype)
+
+
 def _check_weight(rotation_weight) -> None:
     value = float(rotation_weight)
     if not (np.isfinite(value) and value >= 0):
@@ -279,10 +308,12 @@ def fit_fixed_transform(
     rotation_weight: float = 0.1,
     n_iter: int = 50,
     init: RigidTransform | None = None,
+    weights=None,
 ) -> tuple[RigidTransform, LMInfo]:
     """The fixed transform H minimising the pose error between forward model and observation.
 
-    Minimises sum_i |p_obs,i - p_i(H)|^2 + rotation_weight^2 |rotvec(q_i(H) -> q_obs,i)|^2 with
+    Minimises sum_i w_i (|p_obs,i - p_i(H)|^2 + rotation_weight^2 |rotvec(q_i(H) -> q_obs,i)|^2)
+    with
     (p_i(H), q_i(H)) = H o pred_i (``side="left"``) or pred_i o H (``side="right"``), by
     Levenberg-Marquardt (Sec. 6.2.1, 6.3.1).
 
@@ -294,9 +325,11 @@ def fit_fixed_transform(
             then n >= 3 non-collinear positions are needed for the left side).
         n_iter: Levenberg-Marquardt iterations.
         init: starting transform; default a closed-form estimate.
+        weights: [n] non-negative pose weights w_i (default 1); 0 drops a pose, so a varying
+            number of observations can be padded to one shape (one compilation).
 
     Returns:
-        (H with quat [4] and translation [3], info with the remaining RMS errors).
+        (H with quat [4] and translation [3], info with the remaining (weighted) RMS errors).
     """
     if side not in SIDES:
         raise ValueError(f"side must be one of {SIDES}, got {side!r}")
@@ -306,8 +339,10 @@ def fit_fixed_transform(
     _check_weight(rotation_weight)
     check_int("n_iter", n_iter)
     pred, obs = _as_transform(pred), _as_transform(obs)
-    init = None if init is None else _as_transform(init)
-    return _fit_fixed(pred, obs, init, side, rotation_weight, n_iter)
+    w = _check_weights(weights, n, pred.translation.dtype)
+    # the start is computed apart, so one compiled fit serves given and closed-form starts
+    h0 = _initial_guess_jit(pred, obs, w, side) if init is None else _as_transform(init)
+    return _fit_fixed(pred, obs, h0, w, side, rotation_weight, n_iter)
 
 
 @functools.partial(jax.jit, static_argnames=("n_rounds", "n_iter"))

@@ -15,8 +15,10 @@ At each control step t (period ``dt = n_substeps * timestep``):
 (PI² rollouts), states and randomised models. The result carries the per-rollout ``diverged``
 flag and a per-step ``valid`` mask: statistics must drop rollouts with ``diverged`` set.
 
-TODO(orientation DMPs): with ``jaxasm.dmp.quaternion`` the hand orientation can follow a
-quaternion DMP (Eq. 5.3); here it is a fixed target (``Policy.quat``) or a schedule.
+Orientation: the hand follows ``Policy.quat`` (fixed) or a schedule ``quat [n_steps, 4]`` /
+``omega [n_steps, 3]``, e.g. a quaternion DMP (Eq. 5.3) rolled out beforehand with
+``dmp.rollout_quaternion``. TODO: step the quaternion DMP online inside the loop so that sensor
+coupling can act on the orientation too (Eq. 5.4 on Eq. 5.3).
 """
 
 from __future__ import annotations
@@ -78,6 +80,8 @@ class Policy(NamedTuple):
     Attributes:
         params: ``DMPParams`` of the movement (positions of the grasp site, or joint angles).
         quat: [4] hand orientation target (Cartesian), or [n_steps, 4] a schedule.
+        omega: optional [3] or [n_steps, 3] desired angular velocity (world frame) to go with a
+            ``quat`` schedule (default 0).
         q_post: [7] nullspace posture of Eq. (5.7).
         fingers: [3] proximal finger joint targets, or [n_steps, 3] a schedule.
         arm_gains: ``control.ArmGains``.
@@ -96,6 +100,7 @@ class Policy(NamedTuple):
     arm_gains: control.ArmGains
     finger_gains: control.FingerGains
     finger_torque_des: jax.Array | None = None
+    omega: jax.Array | None = None
     goal: jax.Array | None = None
     force_des: jax.Array | None = None
     coupling_params: object = None
@@ -189,7 +194,9 @@ def policy_rollout(
             tau = control.inverse_dynamics_torque(spec, model, data, x, xd, xdd, g)
         else:
             quat = _per_step(policy.quat, t, n)
-            ref = control.ArmReference(x, xd, quat, jnp.zeros(3, dtype))
+            omega = _per_step(policy.omega, t, n)
+            omega = jnp.zeros(3, dtype) if omega is None else omega
+            ref = control.ArmReference(x, xd, quat, omega)
             tau, arm_s = control.arm_position_torque(
                 spec, model, data, ref, policy.q_post, g, arm_s, dt
             )

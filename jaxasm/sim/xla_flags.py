@@ -1,12 +1,35 @@
-"""The XLA CPU flag that makes MJX usable on CPU, set before JAX initialises.
+"""XLA CPU flags that make MJX usable on CPU, set before JAX creates its CPU backend.
 
-With XLA's default CPU fusion emitters, ``jit(vmap(mjx.step))`` of an arm scene ran at a few
-env-steps/s on a 2-core CPU (jax 0.10.2, mujoco-mjx 3.17.0); ``--xla_cpu_use_fusion_emitters=false``
-makes it thousands of times faster (numbers in BENCHMARKS.md and ``benchmarks/sim_throughput.py``).
-The same flag slows pure-JAX DMP rollouts, so it is scoped to processes that run MJX: entry points
-(tests, benchmarks, experiments that simulate) call :func:`enable_mjx_cpu_flags` *before* the
-first ``import jax``. This module imports nothing from JAX, so importing it is always safe; the
-library itself never calls it (it reads no environment variables), only entry points do.
+Measured on a shared 2-core x86-64 CPU with jax/jaxlib 0.10.2, mujoco 4.0.1, mujoco-mjx 3.17.0,
+``jit(vmap(scan of 20 sim.step))`` of the box scene at batch 64 (Euler, Newton; runs counted as
+hung after 150-200 s at 0 % CPU, every thread parked on a futex right after compilation):
+
+==========================================  =========  ===============  ==========
+XLA_FLAGS (fusion emitters / scheduler)     hung runs  env-steps/s       compile
+==========================================  =========  ===============  ==========
+XLA defaults (both on)                      2 of 3     4,500 (1 run)     45 s
+``--xla_cpu_use_fusion_emitters=false``     ~11 of 17  3,400-4,600       20-30 s
+scheduler flag only                         0 of 3     2,100-3,800       49-63 s
+both flags (what this module sets)          0 of 10    2,500-5,700       20-38 s
+==========================================  =========  ===============  ==========
+
+* ``--xla_cpu_enable_concurrency_optimized_scheduler=false`` is what keeps batched MJX from
+  hanging (without it a CPU test or benchmark can hang CI). The "2-5 env-steps/s at batch 64"
+  once measured here without the fusion-emitter flag was, with these versions, most likely this
+  hang rather than slowness: a run that finishes steps at the same speed either way.
+* ``--xla_cpu_use_fusion_emitters=false`` no longer changes the stepping speed much, but it
+  halves MJX compile times (box, batch 64: 73 s against 123 s in ``sim_throughput
+  --flag-check``), which matters on a 2-core machine, so it stays.
+* The pure-JAX DMP ``rollout_batch`` (batch 10,000, 500 steps) was not slowed by the two flags
+  (34,000-40,000 rollouts/s without, 41,000-49,000 with, noisy shared CPU), unlike the 40 %
+  slow-down once reported for the fusion flag alone; still, the flags are scoped to processes
+  that run MJX.
+
+Entry points (tests/conftest.py, benchmarks, experiments that simulate) call
+:func:`enable_mjx_cpu_flags` before JAX initialises; importing this module imports nothing from
+JAX. The library itself never calls it (it reads no environment variables). XLA reads
+``XLA_FLAGS`` when the first backend is created, so calling it after ``import jax`` but before the
+first computation still works (checked); after that it has no effect.
 """
 
 from __future__ import annotations
@@ -14,49 +37,54 @@ from __future__ import annotations
 import os
 import sys
 
-MJX_CPU_FLAG = "--xla_cpu_use_fusion_emitters"
-MJX_CPU_SETTING = f"{MJX_CPU_FLAG}=false"
+MJX_CPU_FLAGS = (
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_cpu_enable_concurrency_optimized_scheduler=false",
+)
+MJX_CPU_FLAG = MJX_CPU_FLAGS[0].split("=")[0]
+MJX_CPU_SETTING = MJX_CPU_FLAGS[0]
 
 
-def merged_xla_flags(existing: str | None, flag: str = MJX_CPU_SETTING) -> str:
-    """``existing`` XLA_FLAGS with ``flag`` appended unless the user already set that flag.
+def merged_xla_flags(existing: str | None, flags=MJX_CPU_FLAGS) -> str:
+    """``existing`` XLA_FLAGS with each of ``flags`` appended unless the user set that flag.
 
     Args:
         existing: the current value of ``XLA_FLAGS`` (``None`` or empty when unset).
-        flag: ``--name=value`` to add.
+        flags: ``--name=value`` strings (a single string is accepted too).
 
     Returns:
-        The new ``XLA_FLAGS`` string. A user's own setting of the same flag name (any value) is
-        kept untouched, so ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` still wins.
+        The new ``XLA_FLAGS`` string. A user's own setting of a flag name (any value) is kept
+        untouched, so ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=true`` still wins.
     """
-    name = flag.split("=", 1)[0]
+    if isinstance(flags, str):
+        flags = (flags,)
     tokens = (existing or "").split()
-    if any(t == name or t.startswith(name + "=") for t in tokens):
-        return " ".join(tokens)
-    return " ".join([*tokens, flag])
+    for flag in flags:
+        name = flag.split("=", 1)[0]
+        if not any(t == name or t.startswith(name + "=") for t in tokens):
+            tokens.append(flag)
+    return " ".join(tokens)
 
 
 def enable_mjx_cpu_flags(environ=None) -> bool:
-    """Append ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` (no override).
-
-    Call this before JAX initialises its CPU backend (before ``import jax`` is safest; XLA reads
-    ``XLA_FLAGS`` once, when the first backend is created).
+    """Append the MJX CPU flags to ``XLA_FLAGS`` (never overriding the user's own settings).
 
     Args:
         environ: mapping to edit (default ``os.environ``).
 
     Returns:
-        ``True`` if the flag is in effect for this process as far as can be told: it was added or
-        already present with value ``false``, and no JAX backend had been created yet.
+        ``True`` if the flags are in effect for this process as far as can be told: both are
+        present with our values and no JAX backend has been created yet.
     """
     env = os.environ if environ is None else environ
     env["XLA_FLAGS"] = merged_xla_flags(env.get("XLA_FLAGS"))
-    in_effect = any(t == MJX_CPU_SETTING for t in env["XLA_FLAGS"].split())
+    tokens = env["XLA_FLAGS"].split()
+    in_effect = all(flag in tokens for flag in MJX_CPU_FLAGS)
     return in_effect and not _backend_initialised()
 
 
 def _backend_initialised() -> bool:
-    """Whether JAX is imported and has already created a backend (then XLA_FLAGS is read)."""
+    """Whether JAX is imported and has already created a backend (then XLA_FLAGS was read)."""
     if "jax" not in sys.modules:
         return False
     try:

@@ -81,10 +81,10 @@ def test_triangular_inverse_and_gram(n):
         a = rng.normal(size=(n, n))
         k = a @ a.T / n + 0.1 * np.eye(n)
         chol = jnp.linalg.cholesky(jnp.asarray(k))
-        tri = tri_inverse(chol)
+        tri, gram = jax.jit(lambda c: (tri_inverse(c), lower_gram(tri_inverse(c))))(chol)
         np.testing.assert_allclose(tri, np.linalg.inv(np.asarray(chol)), rtol=1e-9, atol=1e-10)
         assert np.all(np.triu(np.asarray(tri), 1) == 0)
-        np.testing.assert_allclose(lower_gram(tri), np.asarray(tri).T @ np.asarray(tri), atol=1e-9)
+        np.testing.assert_allclose(gram, np.asarray(tri).T @ np.asarray(tri), atol=1e-9)
         inv = jax.jit(jax.vmap(cho_inverse))(jnp.stack([chol, chol]))
         ref = np.linalg.inv(k)
         np.testing.assert_allclose(inv[1], ref, rtol=1e-8, atol=1e-9 * np.abs(ref).max())
@@ -94,9 +94,10 @@ def test_cholesky_jitter_grows_until_the_factor_is_finite():
     with jax.enable_x64(True):
         x = np.repeat(np.linspace(0.0, 1.0, 5)[:, None], 4, axis=0)  # 4 copies of each input
         k = kernel_matrix(jnp.asarray(x), jnp.asarray(x), 1.0, jnp.asarray([0.5]))
-        # rank 5 (20 x 20): eigenvalues near -1e-16; indefinite without jitter
-        chol, j = cholesky_with_jitter(k - 1e-9 * jnp.eye(20), 1e-12)
+        factor = jax.jit(cholesky_with_jitter)
+        # rank 5 (20 x 20): indefinite after subtracting 1e-9 I; the jitter must exceed 1e-9
+        chol, j = factor(k - 1e-9 * jnp.eye(20), 1e-12)
         assert np.all(np.isfinite(np.asarray(chol))) and float(j) > 1e-9
         np.testing.assert_allclose(chol @ chol.T, k - 1e-9 * jnp.eye(20) + j * jnp.eye(20))
-        chol, j = cholesky_with_jitter(k + 1e-3 * jnp.eye(20), 1e-12)
+        chol, j = factor(k + 1e-3 * jnp.eye(20), 1e-12)
         assert float(j) == 1e-12  # no retry needed

@@ -24,18 +24,16 @@ def test_minimize_rosenbrock_batched_over_starts():
         assert np.all(np.asarray(info.n_eval) <= 2 * np.asarray(info.n_iter) + 5)
 
 
-def test_minimize_quadratic_in_float32_and_a_bad_start():
+def test_minimize_in_float32_and_a_bad_start():
     def quad(x, scale):
-        return jnp.sum(scale * (x - 3.0) ** 2)
+        value = jnp.sum(scale * (x - 3.0) ** 2)
+        return jnp.where(x[0] == -1.0, jnp.nan, value)  # NaN exactly at the second start
 
     scale = jnp.asarray([1.0, 10.0, 100.0], jnp.float32)
-    x, value, info = jax.jit(lambda x0: minimize(quad, x0, scale))(jnp.zeros(3, jnp.float32))
+    starts = jnp.asarray([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], jnp.float32)
+    run = jax.jit(jax.vmap(lambda x0: minimize(quad, x0, scale)))
+    x, _, info = run(starts)
     assert x.dtype == jnp.float32
-    np.testing.assert_allclose(x, 3.0, rtol=1e-4)
-    assert bool(info.converged)
-
-    def nan_at_start(x, _):
-        return jnp.where(jnp.all(x == 0), jnp.nan, jnp.sum(x * x))
-
-    _, _, info = minimize(nan_at_start, jnp.zeros(3, jnp.float32), None)
-    assert bool(info.failed) and int(info.n_iter) == 0
+    np.testing.assert_allclose(x[0], 3.0, rtol=1e-4)
+    assert bool(info.converged[0]) and not bool(info.failed[0])
+    assert bool(info.failed[1]) and int(info.n_iter[1]) == 0

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import numpy_gp
+from gp_testing import numpy_gp
 
 from jaxasm.gp import (
     GPHyperparameters,
@@ -33,13 +33,14 @@ def test_kernel_matrix_and_row_match_pair_function(x64, data):
     x, _, x_star = data
     sf2, ls = 0.8, jnp.asarray([0.7, 1.1, 1.6])
     a, b = jnp.asarray(x, x64), jnp.asarray(x_star, x64)
-    pairs = jax.vmap(jax.vmap(se_kernel, (None, 0, None, None)), (0, None, None, None))
+    pairs = jax.jit(jax.vmap(jax.vmap(se_kernel, (None, 0, None, None)), (0, None, None, None)))
     ref = np.asarray(pairs(a, b, sf2, ls.astype(x64)), np.float64)
     tol = TOL[x64]
-    np.testing.assert_allclose(kernel_matrix(a, b, sf2, ls.astype(x64)), ref, rtol=tol, atol=tol)
-    row = kernel_row(a, b[0], sf2, ls.astype(x64))
+    matrix = jax.jit(kernel_matrix)(a, b, sf2, ls.astype(x64))
+    np.testing.assert_allclose(matrix, ref, rtol=tol, atol=tol)
+    row = jax.jit(kernel_row)(a, b[0], sf2, ls.astype(x64))
     np.testing.assert_allclose(row, ref[:, 0], rtol=tol, atol=tol)
-    assert kernel_matrix(a, b, sf2, ls.astype(x64)).dtype == x64
+    assert matrix.dtype == x64
 
 
 def test_single_output_matches_numpy_reference(x64, data):
@@ -128,16 +129,17 @@ def test_far_from_the_data_the_correction_vanishes(x64, data):
     assert np.all(np.abs(np.asarray(near)) > 1e-3)
 
 
-def test_predict_jits_and_vmaps_over_models(data):
+def test_predict_point_vmaps_over_points_and_models(data):
+    """One function per example: vmap over query points and over stacked single-output models."""
     with jax.enable_x64(True):
         x, y, x_star = data
+        multi = condition(x, y, HP2)
+        ref_m, ref_v = predict(multi, x_star)
         models = [condition(x, y[:, j], _column_hp(HP2, j)) for j in range(2)]
-        stacked = jax.tree.map(lambda *a: jnp.stack(a), *models)
-        in_axes = stacked._replace(x_train=None)
-        in_axes = jax.tree.map(lambda _: 0, in_axes)._replace(x_train=None)
-        batched = jax.vmap(predict_point, in_axes=(in_axes, None))
-        for i in range(2):
-            m, v = batched(stacked._replace(x_train=models[0].x_train), jnp.asarray(x_star[i]))
-            ref_m, ref_v = predict(condition(x, y, HP2), x_star[i : i + 1])
-            np.testing.assert_allclose(m, ref_m[0], rtol=1e-10)
-            np.testing.assert_allclose(v, ref_v[0], rtol=1e-10)
+        stacked = jax.tree.map(lambda *a: jnp.stack(a), *models)._replace(x_train=models[0].x_train)
+        axes = jax.tree.map(lambda _: 0, stacked)._replace(x_train=None)
+        points = jax.vmap(predict_point, in_axes=(None, 0))
+        batched = jax.jit(jax.vmap(points, in_axes=(axes, None)))
+        m, v = batched(stacked, jnp.asarray(x_star))
+        np.testing.assert_allclose(m.T, ref_m, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(v.T, ref_v, rtol=1e-9, atol=1e-12)

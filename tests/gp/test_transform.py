@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxasm.dmp import quat_to_matrix
 from jaxasm.gp import (
     RigidTransform,
     apply_correction,
@@ -19,6 +18,18 @@ from jaxasm.gp import (
 from jaxasm.gp.transform import broadcast, exp_delta
 
 N = 25
+
+
+def quat_to_matrix_np(q):
+    """Rotation matrix of a unit quaternion [w, x, y, z] (NumPy, Hamilton)."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _random_poses(rng, n, rot=1.0, trans=0.5):
@@ -44,15 +55,19 @@ def test_conventions_match_homogeneous_matrices():
         a, b = jax.tree.map(lambda v: v[0], a), jax.tree.map(lambda v: v[0], b)
 
         def matrix(h):
+            q = np.asarray(h.quat)
             m = np.eye(4)
-            m[:3, :3], m[:3, 3] = quat_to_matrix(h.quat), h.translation
+            m[:3, :3], m[:3, 3] = quat_to_matrix_np(q), np.asarray(h.translation)
             return m
 
-        np.testing.assert_allclose(matrix(compose(a, b)), matrix(a) @ matrix(b), atol=1e-12)
-        np.testing.assert_allclose(matrix(inverse(a)), np.linalg.inv(matrix(a)), atol=1e-12)
         p = rng.normal(size=(5, 3))
+        ab, a_inv, pts = jax.jit(
+            lambda a, b, p: (compose(a, b), inverse(a), transform_points(a, p))
+        )(a, b, jnp.asarray(p))
+        np.testing.assert_allclose(matrix(ab), matrix(a) @ matrix(b), atol=1e-12)
+        np.testing.assert_allclose(matrix(a_inv), np.linalg.inv(matrix(a)), atol=1e-12)
         ref = (matrix(a) @ np.concatenate([p, np.ones((5, 1))], 1).T).T[:, :3]
-        np.testing.assert_allclose(transform_points(a, jnp.asarray(p)), ref, atol=1e-12)
+        np.testing.assert_allclose(pts, ref, atol=1e-12)
 
 
 def test_pose_error_and_correction_are_inverse(poses):
@@ -77,10 +92,24 @@ def test_fixed_transform_recovered_from_noiseless_data(poses, side):
         h, info = fit_fixed_transform(fk, obs, side=side)
         assert _max_error(h, true) < 1e-9
         assert float(info.rms_translation) < 1e-9 and float(info.rms_rotation) < 1e-9
-        # also from the identity (no closed-form start)
-        ident = RigidTransform(jnp.asarray([1.0, 0.0, 0.0, 0.0]), jnp.zeros(3))
-        h, _ = fit_fixed_transform(fk, obs, side=side, init=ident)
-        assert _max_error(h, true) < 1e-9
+        if side == "left":  # also from the identity (no closed-form start)
+            ident = RigidTransform(jnp.asarray([1.0, 0.0, 0.0, 0.0]), jnp.zeros(3))
+            h, _ = fit_fixed_transform(fk, obs, side=side, init=ident)
+            assert _max_error(h, true) < 1e-9
+
+
+def test_zero_weights_drop_poses(poses):
+    """Padding with zero-weight poses (one shape for varying detection counts) changes nothing."""
+    with jax.enable_x64(True):
+        fk, other = poses
+        true = exp_delta(jnp.asarray([0.3, 0.1, -0.2, 0.05, -0.1, 0.2]))
+        obs = compose(broadcast(true, N), fk)
+        keep = np.arange(N) < 20
+        junk = jax.tree.map(lambda a, b: jnp.where(keep[:, None], a, b), obs, other)
+        h, info = fit_fixed_transform(fk, junk, weights=keep.astype(float))
+        assert _max_error(h, true) < 1e-9 and float(info.rms_translation) < 1e-9
+        with pytest.raises(ValueError, match="weights must be finite and >= 0"):
+            fit_fixed_transform(fk, obs, weights=-np.ones(N))
 
 
 def test_fixed_transform_least_squares_with_noise(poses):

@@ -13,7 +13,9 @@ import jax
 
 from jaxasm import sim
 
-SCENE_NAMES = tuple(sim.SCENES)
+# The five scenes of issue 4 (tested by default) and the extra pour scene (slow tests).
+SCENE_NAMES = ("flashlight", "drill", "pool", "box", "head")
+EXTRA_SCENES = tuple(name for name in sim.SCENES if name not in SCENE_NAMES)
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
-from sim_testing import SCENE_NAMES, compile_fast
+from sim_testing import EXTRA_SCENES, SCENE_NAMES, compile_fast
 
 from jaxasm import sim
 from jaxasm.sim import control
@@ -45,7 +45,7 @@ def test_model_loads_and_puts(path):
 
 def test_scenes_include_the_robot_file():
     """Scenes compose arm7_hand.xml / chopsticks.xml through <include>, not by copying it."""
-    for name in SCENE_NAMES:
+    for name in (*SCENE_NAMES, *EXTRA_SCENES):
         text = sim.scene_path(name).read_text()
         assert (
             '<include file="arm7_hand.xml"/>' in text or '<include file="chopsticks.xml"/>' in text
@@ -136,7 +136,9 @@ def _mjx_run_fn(spec, mj_model):
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("name", SCENE_NAMES)
+@pytest.mark.parametrize(
+    "name", [*SCENE_NAMES, *(pytest.param(n, marks=pytest.mark.slow) for n in EXTRA_SCENES)]
+)
 def test_mjx_matches_mujoco(scene_loader, name):
     spec, mj_model, model = scene_loader(name)
     data = _initial_data(spec, mj_model)
@@ -160,3 +162,31 @@ def test_mjx_matches_mujoco(scene_loader, name):
     assert moved > 1e-3  # the comparison is not between two standing-still runs
     assert q_err <= QPOS_TOL
     assert sd_err <= 1.0
+
+
+@pytest.mark.parametrize("name", [*SCENE_NAMES, *EXTRA_SCENES])
+def test_home_keyframe_is_at_rest(name):
+    """Objects start settled: holding the home posture for 0.5 s (MuJoCo) barely moves them."""
+    spec, mj_model = sim.load_scene(name)
+    m, d = mj_model, mujoco.MjData(mj_model)
+    mujoco.mj_resetDataKeyframe(m, d, spec.home_key)
+    mujoco.mj_forward(m, d)
+    start = d.qpos.copy()
+    qa, va = list(spec.arm_qpos), list(spec.arm_dof)
+    kd = np.array([30.0, 30.0, 15.0, 15.0, 3.0, 3.0, 2.0])
+    for _ in range(250):
+        if spec.has_arm:
+            d.ctrl[list(spec.arm_act)] = (
+                300 * (start[qa] - d.qpos[qa]) - kd * d.qvel[va] + d.qfrc_bias[va]
+            )
+            vf = list(spec.finger_dof)
+            d.ctrl[list(spec.finger_act)] = (
+                2 * (start[list(spec.finger_qpos)] - d.qpos[list(spec.finger_qpos)])
+                - 0.05 * d.qvel[vf]
+                + d.qfrc_bias[vf]
+            )
+        mujoco.mj_step(m, d)
+    assert np.isfinite(d.qpos).all()
+    for adr in spec.free_qpos:
+        moved = np.linalg.norm(d.qpos[adr : adr + 3] - start[adr : adr + 3])
+        assert moved < 3e-3, (name, adr, moved)

@@ -113,3 +113,31 @@ def test_coupling_and_divergence_flags(grasps):
     # The coupled plan is pulled towards the flashlight (ahead of the hand in +x).
     lead = out.dmp_pos[1, 50:CLOSE_AT, 0] - out.dmp_pos[0, 50:CLOSE_AT, 0]
     assert lead.min() > 0 and lead.max() > 0.005
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_joint_space_rollout_tracks(scene_loader):
+    """A 7-D joint DMP through Eq. (5.6) (q_d, qd_d, qdd_d from the DMP) in the head scene."""
+    spec, mj_model, model = scene_loader("head")
+    dt = N_SUB * spec.timestep
+    cfg = dmp.DMPConfig(7, n_basis=10)
+    d = mujoco.MjData(mj_model)
+    mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
+    mujoco.mj_forward(mj_model, d)
+    state0 = sim.SimState(mjx.put_data(mj_model, d), jnp.zeros((), bool))
+    q0 = d.qpos[list(spec.arm_qpos)]
+    demo, _, _ = min_jerk(q0, q0 + np.array([0.3, -0.2, 0.2, 0.3, 0.2, -0.2, 0.3]), 201, 0.8)
+    params = dmp.fit(cfg, demo.astype(np.float32), dt)
+    policy = sim.cartesian_policy(spec, params, state0.data)
+    rcfg = sim.RolloutConfig(dmp=cfg, n_steps=250, space="joint", n_substeps=N_SUB)
+
+    def fn(model, state0, policy):
+        return sim.policy_rollout(spec, rcfg, model, state0, policy)
+
+    out = jax.device_get(compile_fast(fn, model, state0, policy)(model, state0, policy))
+    q = out.qpos[:, list(spec.arm_qpos)]
+    err = np.abs(q - out.dmp_pos).max()
+    print(f"joint tracking: max {err:.2e} rad")
+    assert not out.diverged and err < 0.02
+    np.testing.assert_allclose(q[-1], demo[-1], atol=5e-3)
