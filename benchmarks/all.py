@@ -39,6 +39,19 @@ def _cell(value) -> str:
     return str(value).replace("|", "\\|")
 
 
+def _scene_rows(result: dict) -> list[dict]:
+    """Rows of a ``results[scene][batch]`` JSON (sim_throughput), one per scene and batch."""
+    nested = result.get("results")
+    if not isinstance(nested, dict):
+        return []
+    keep = ("mjx_steps_per_s", "mujoco_steps_per_s", "mjx_over_mujoco", "mujoco_threads")
+    return [
+        {"scene": scene, "batch": batch, **{k: row.get(k, "") for k in (*keep, "mjx_compile_s")}}
+        for scene, by_batch in nested.items()
+        for batch, row in by_batch.items()
+    ]
+
+
 def render(name: str, result: dict) -> str:
     """Markdown section for one benchmark's JSON: machine line, then its rows as a table."""
     machine = result.get("machine", {})
@@ -51,12 +64,13 @@ def render(name: str, result: dict) -> str:
         f"`python -m benchmarks.{name}`",
         "",
     ]
-    rows = [r for r in result.get("rows", []) if isinstance(r, dict)]
+    rows = [r for r in result.get("rows", []) if isinstance(r, dict)] or _scene_rows(result)
     if rows:
         keys = list(dict.fromkeys(k for r in rows for k in r))
         lines += ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
         lines += ["| " + " | ".join(_cell(r.get(k, "")) for k in keys) + " |" for r in rows]
-    extras = {k: v for k, v in result.items() if k not in ("benchmark", "machine", "rows")}
+    skip = ("benchmark", "machine", "rows", *(("results",) if _scene_rows(result) else ()))
+    extras = {k: v for k, v in result.items() if k not in skip}
     if extras:
         lines += ["", "Other fields: `" + json.dumps(extras, separators=(",", ":"))[:800] + "`"]
     return "\n".join(lines) + "\n"

@@ -11,6 +11,7 @@ Scenes (``SCENES``), thesis sections in brackets:
     ``pool``        arm + hand holding a cue, cue ball on a tilted table, scan line (4.3.5)
     ``box``         two task-frame chopstick grippers and a box to flip (4.3.6)
     ``head``        arm + hand and a two pan/tilt-unit head with cameras and a spring (6.2)
+    ``pour``        arm + hand, a bottle, a cup and an obstacle marker (4.2, Figs. 4.4-4.6)
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ SCENES: dict[str, SceneInfo] = {
     "pool": SceneInfo("pool_scene.xml", ("ball",)),
     "box": SceneInfo("box_scene.xml", ("box",), pos_noise=0.005, yaw_noise=0.05),
     "head": SceneInfo("head_scene.xml", ()),
+    # Grasp-pour-place demonstration of Sec. 4.2 (experiments/pour_sequence.py).
+    "pour": SceneInfo("pour_scene.xml", ("bottle",)),
 }
 
 
