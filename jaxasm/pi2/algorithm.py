@@ -24,6 +24,7 @@ from jaxasm.dmp.basis import basis_activations, forcing_basis, phase_at
 from jaxasm.dmp.config import DMPParams
 from jaxasm.dmp.rollout import check_params
 from jaxasm.pi2.config import PI2Config, PI2Info, PI2State
+from jaxasm.pi2.sharding import batch_sharding
 
 
 def init(config: PI2Config, params: DMPParams) -> PI2State:
@@ -54,8 +55,8 @@ def _control_weights(config: PI2Config, dtype):
     return jnp.asarray(1.0 / r, dtype), jnp.ones((), dtype), jnp.asarray(r, dtype)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "transform"))
-def _sample(config, state, key, transform):
+@functools.partial(jax.jit, static_argnames=("config", "transform", "mesh"))
+def _sample(config, state, key, transform, mesh):
     shape = (config.n_rollouts, *state.params.weights.shape)
     noise = jax.random.normal(key, shape, state.params.weights.dtype)
     eps = noise * state.noise_std[None, :, None]
@@ -66,12 +67,26 @@ def _sample(config, state, key, transform):
     def tile(x):
         return None if x is None else jnp.broadcast_to(x, (k, *jnp.shape(x)))
 
+    def split(x):
+        # Pinning the rollout axis here is enough: the caller's vmapped rollouts and the
+        # reductions over k in update inherit the layout from these arrays.
+        if x is None or mesh is None:
+            return x
+        return jax.lax.with_sharding_constraint(x, batch_sharding(mesh, x.ndim))
+
     p = state.params
-    noisy = DMPParams(p.weights[None] + eps, tile(p.start), tile(p.goal), p.tau, tile(p.amplitude))
+    eps = split(eps)
+    noisy = DMPParams(
+        split(p.weights[None] + eps),
+        split(tile(p.start)),
+        split(tile(p.goal)),
+        p.tau,
+        split(tile(p.amplitude)),
+    )
     return noisy, eps
 
 
-def sample(config: PI2Config, state: PI2State, key: jax.Array, *, transform=None):
+def sample(config: PI2Config, state: PI2State, key: jax.Array, *, transform=None, mesh=None):
     """Step 1: K stochastic parameter vectors theta + eps_k, eps_k ~ N(0, diag(noise_std^2)).
 
     Args:
@@ -81,12 +96,22 @@ def sample(config: PI2Config, state: PI2State, key: jax.Array, *, transform=None
         transform: optional static function eps [K, D, B] -> [K, D, B] applied to the noise,
             e.g. a change of frame so exploration happens in task coordinates (Sec. 4.3.1). The
             returned ``eps`` is the transformed noise, the one to pass to ``update``.
+        mesh: optional ``jax.sharding.Mesh`` from ``rollout_mesh``: the K rollouts are split
+            over its devices (also when ``sample`` is called inside a larger jitted program, e.g.
+            sample -> MJX rollouts -> update, which then runs partitioned). ``None``: no
+            constraint (one device, or whatever layout the inputs carry). K must be divisible by
+            the number of devices.
 
     Returns:
         (noisy_params, eps): ``DMPParams`` batched over K (weights [K, D, B], start and goal
         [K, D], tau shared, so ``jaxasm.dmp.rollout_batch`` takes it directly) and eps [K, D, B].
     """
-    return _sample(config, state, key, transform)
+    if mesh is not None and config.n_rollouts % mesh.devices.size:
+        raise ValueError(
+            f"n_rollouts ({config.n_rollouts}) must be divisible by the {mesh.devices.size} "
+            "devices of mesh"
+        )
+    return _sample(config, state, key, transform, mesh)
 
 
 def _reverse_cumsum(x: jax.Array) -> jax.Array:

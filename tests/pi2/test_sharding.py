@@ -37,6 +37,29 @@ SCRIPT = textwrap.dedent(
     np.testing.assert_allclose(sharded.params.weights, single.params.weights, rtol=1e-5,
                                atol=1e-5)
     assert not np.array_equal(single.params.weights, state.params.weights)
+    # One argument picks the layout of a whole jitted step (sample -> rollouts -> update).
+    def full_step(state, key, mesh=None):
+        noisy, eps = pi2.sample(config, state, key, mesh=mesh)
+        c, valid = costs(noisy)
+        return pi2.update(config, state, eps, c, valid), eps
+
+    step_single = jax.jit(full_step)
+    step_sharded = jax.jit(lambda s, k: full_step(s, k, mesh))
+    new_single, _ = step_single(state, jax.random.key(3))
+    new_sharded, eps_in = step_sharded(state, jax.random.key(3))
+    assert len(eps_in.sharding.device_set) == 4
+    np.testing.assert_allclose(eps_in, eps, rtol=0, atol=0)
+    np.testing.assert_allclose(new_sharded.params.weights, single.params.weights, rtol=1e-5,
+                               atol=1e-5)
+    np.testing.assert_allclose(new_single.params.weights, single.params.weights, rtol=1e-6,
+                               atol=1e-6)
+    try:
+        pi2.sample(pi2.PI2Config(cfg, 60, 1 / 59, n_rollouts=6, noise_std=(1.0,) * 3), state,
+                   jax.random.key(0), mesh=mesh)
+    except ValueError as err:
+        assert "divisible" in str(err)
+    else:
+        raise AssertionError("6 rollouts on a 4-device mesh were accepted")
     try:
         pi2.shard_batch(jnp.zeros((6, 2)), mesh)
     except ValueError as err:
