@@ -156,11 +156,7 @@ def main(argv=None) -> int:
         "dmp": lambda: bench_dmp(batches, bandwidth, rate),
         "pi2": lambda: bench_pi2((10_000, 100_000), bandwidth),
         "sim": lambda: optional_rows("benchmarks.sim_throughput", "gpu_rows", bandwidth),
-        "pi2_tasks": lambda: [
-            row
-            for task in ("pool", "box_flip")
-            for row in optional_rows(f"benchmarks.pi2_{task}", "gpu_rows")
-        ],
+        "pi2_tasks": lambda: optional_rows("benchmarks.pi2_tasks", "gpu_rows", bandwidth),
         "gp": lambda: optional_rows("benchmarks.gp_fit", "gpu_rows"),
     }
     for name in SECTIONS:

@@ -26,10 +26,23 @@ def test_user_setting_wins():
 
 def test_empty_environment_and_this_process():
     env = {}
-    xla_flags.enable_mjx_cpu_flags(env)
+    xla_flags.enable_mjx_cpu_flags(env, jaxlib_version="0.10.2")
     assert env["XLA_FLAGS"].split() == list(xla_flags.MJX_CPU_FLAGS)
     # tests/conftest.py enabled the flags before JAX started (unless the user set their own).
     tokens = os.environ.get("XLA_FLAGS", "").split()
     for flag in xla_flags.MJX_CPU_FLAGS:
         name = flag.split("=")[0]
         assert any(t.startswith(name) for t in tokens)
+
+
+def test_flags_only_for_the_measured_jaxlib_versions():
+    # jaxlib 0.11.2 aborts at start-up on --xla_cpu_use_fusion_emitters (an unknown flag there).
+    assert xla_flags.flags_supported("0.10.2") and xla_flags.flags_supported("0.9.0")
+    assert not xla_flags.flags_supported("0.11.2")
+    assert not xla_flags.flags_supported("1.0.0") and not xla_flags.flags_supported("dev")
+    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    assert not xla_flags.enable_mjx_cpu_flags(env, jaxlib_version="0.11.2")
+    assert env == {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = {}
+    xla_flags.enable_mjx_cpu_flags(env, jaxlib_version="0.10.2")
+    assert env["XLA_FLAGS"].split() == list(xla_flags.MJX_CPU_FLAGS)
