@@ -13,7 +13,8 @@ JAX initialises. This package imports its submodules lazily, so ``import jaxasm.
 
 Modules: ``scene`` (SceneSpec, load_scene), ``env`` (reset/step/randomize, divergence),
 ``sensors`` (read-out and frames), ``control`` (Eq. 5.6-5.10), ``rollout`` (DMP policy rollouts),
-``spatial`` (quaternions), ``xla_flags``.
+``spatial`` (quaternions), ``pool`` (the pool-stroke task of Sec. 4.3.5),
+``box_flip`` (the chopstick box flip of Sec. 4.3.6), ``xla_flags``.
 """
 
 import importlib
@@ -64,6 +65,10 @@ _EXPORTS = {
     "RolloutConfig": "rollout",
     "RolloutResult": "rollout",
     "policy_rollout": "rollout",
+    "PoolCost": "pool",
+    "PoolTask": "pool",
+    "load_pool": "pool",
+    "BoxFlipTask": "box_flip",
 }
 
 __all__ = sorted(_EXPORTS)

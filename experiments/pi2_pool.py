@@ -1,0 +1,275 @@
+"""PI² learning of a pool stroke in MJX (thesis Sec. 4.3.5, Eq. 4.3-4.5, Figs. 4.9-4.12).
+
+The arm + hand of ``models/pool_scene.xml`` holds a cue welded to the palm; the cue ball rests
+against a stop on a table tilted by 0.05 rad, 2 cm in front of the cue tip; a scan line 0.85 m up
+the table measures where and when the ball crosses. The stroke is a 5-D DMP in the task frame of
+``jaxasm.sim.pool`` (cue tip offset along the cue, roll, pitch, yaw about the bridge, elbow
+posture), tracked by the operational-space controller of Eq. (5.6)-(5.7).
+
+Initial policy: a DMP fitted to a demonstration WITHOUT back-swing (minimum-jerk forward stroke
+through the ball, 1 s, as in Fig. 4.10 first row). It pushes the ball a few centimetres: the ball
+never reaches the scan line. PI² (Table 4.1) then explores with the thesis's exploration noise
+(variances 0.14 on the cue tip offset, 0.01 on roll/pitch/yaw, 0.1 on the posture, i.e. standard
+deviations 0.374, 0.1, 0.316 per DMP weight) and the terminal cost Eq. (4.5) with the thesis
+weights (w1 = 100, w2 = w3 = 10000; t_b and x_e capped when the ball never arrives; f = 1 when the
+tip retracts more than 10 cm, where the cue would leave the bridge).
+No immediate and no control cost (R = 0): for strokes that all miss the line the control cost
+would be the only cost that differs, and the min-max normalised exponent would then pull the
+policy towards weaker strokes.
+
+Metrics (noiseless rollouts of the initial and the learned policy):
+    ``cost_initial``, ``cost_final``      phi_T of Eq. (4.5)
+    ``min_tip_offset_*``                  m, smallest measured tip offset before impact (< -1 cm:
+                                          a back-swing)
+    ``ball_speed_*``                      m/s at the scan line (0 when the ball never reaches it)
+    ``target_error_*``                    m, closest approach of the ball centre to the scan
+                                          target (the lateral offset at the line for a ball that
+                                          crosses it; how far it stopped short otherwise)
+    ``n_updates``, ``rollouts_per_update``, plus the scanner's ``x_e`` and ``t_b``, the launch
+    speed, whether the ball reached the line, ``noisy_rollouts_reached`` (how many noisy rollouts
+    crossed the line over the whole run: with none, Eq. 4.5 is flat and PI² cannot learn), and
+    the learning curve.
+
+What quick mode shows (2-core CPU, 16 rollouts x 12 updates, 4 ms physics / 8 ms control, seed
+0): a ball needs about 1.1 m/s at launch to reach the line (a clean hit by a cue driven at constant
+speed, MuJoCo); the initial policy pushes it about 6 cm. With the thesis's noise, a few noisy
+strokes per update reach the line from update 2 on, the noiseless cost falls from 4500 to about
+60-230 and the learned stroke crosses the line a few cm from the target. It does so WITHOUT a
+back-swing: PI² found a fast forward jab that pushes the ball while the tip runs 17 cm forward
+within 0.2 s, and the share of noisy rollouts with a back-swing fell (0.75 -> 0.2). The thesis's
+finding (a retraction first) is not reproduced here. Nor is the result robust at K = 16: with
+seed 1 the noiseless stroke reached the line after updates 6-8 (cost 100-450), then drifted into
+a stroke WITH a back-swing (-5 to -7 cm before impact) that no longer reached it (final cost
+4500). With mostly capped costs the min-max normalised weights let one or two rollouts decide an
+update. With the printed values read as standard
+deviations instead of variances, none of 192 noisy rollouts (nor 447 more around the initial
+policy) crossed the line, every rollout cost the same capped phi_T and the policy only drifted.
+"""
+
+from __future__ import annotations
+
+from jaxasm.sim.xla_flags import enable_mjx_cpu_flags
+
+enable_mjx_cpu_flags()  # before JAX creates its CPU backend (this experiment runs MJX)
+
+import dataclasses  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from experiments._common import (  # noqa: E402
+    log,
+    parse_args,
+    pyplot,
+    save_figure,
+    save_learned_skill,
+    write_metrics,
+)
+from jaxasm import dmp, pi2  # noqa: E402
+from jaxasm.sim import pool  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Sizes of one run (quick: CPU minutes; full: a GPU, thousands of rollouts per update)."""
+
+    n_rollouts: int = 2048
+    n_updates: int = 40
+    n_substeps: int = 2  # control period n_substeps * timestep
+    timestep: float = 0.002  # s, physics step (the scene's)
+    horizon: float = 2.4  # s: the 1 s stroke and the ball's way to the scan line
+    stroke_duration: float = 1.0  # s (thesis: 1 s demonstration)
+    follow_through: float = 0.08  # m the demonstrated tip moves (2 cm to the ball, 6 cm on)
+    n_basis: int = 10
+    noise_std: tuple = pool.THESIS_NOISE_STD  # sqrt of the thesis's variances, task units
+    noise_decay: float = 0.97
+    sensitivity: float = 10.0
+    fast_compile: bool = False
+
+
+QUICK = Settings(
+    n_rollouts=16,
+    n_updates=12,
+    n_substeps=2,
+    timestep=0.004,
+    horizon=2.2,
+    noise_decay=0.97,
+    fast_compile=True,
+)
+
+
+def scalar(x):
+    return float(np.asarray(x))
+
+
+def summary(out) -> dict:
+    """Plain-number view of a noiseless ``PoolOutcome``."""
+    return {
+        "cost": scalar(out.phi_T),
+        "reached": bool(out.reached),
+        "ball_speed": scalar(out.ball_speed),
+        "launch_speed": scalar(out.launch_speed),
+        "target_error": scalar(out.closest),
+        "x_e": scalar(out.x_e) if bool(out.reached) else None,
+        "t_b": scalar(out.t_b) if bool(out.reached) else None,
+        "t_impact": scalar(out.t_impact) if bool(out.impact) else None,
+        "min_tip_offset": scalar(out.min_tip_offset),
+        "backswing": bool(out.backswing),
+        "slipped": bool(out.slipped),
+        "diverged": bool(out.diverged),
+    }
+
+
+def main(argv=None):
+    args = parse_args("pi2_pool", __doc__.splitlines()[0], argv)
+    st = QUICK if args.quick else Settings()
+    t_start = time.perf_counter()
+    n_steps = int(round(st.horizon / (st.n_substeps * st.timestep)))
+    task, _, model, geom = pool.load_pool(
+        n_steps=n_steps, n_substeps=st.n_substeps, n_basis=st.n_basis, timestep=st.timestep
+    )
+    dt = task.dt
+    demo = pool.stroke_demonstration(
+        int(round(st.stroke_duration / dt)) + 1, follow_through=st.follow_through
+    )
+    params = dmp.fit(task.dmp, jnp.asarray(demo, jnp.float32), dt)
+    config = pi2.PI2Config(
+        task.dmp,
+        n_steps,
+        dt,
+        n_rollouts=st.n_rollouts,
+        noise_std=tuple(st.noise_std),
+        noise_decay=st.noise_decay,
+        control_cost=0.0,
+        sensitivity=st.sensitivity,
+    )
+    log(
+        f"pool stroke: {st.n_updates} PI2 updates x {st.n_rollouts} rollouts, {n_steps} control "
+        f"steps of {dt * 1e3:.0f} ms ({jax.default_backend()})"
+    )
+    update = pool.make_pi2_update(task, config, model, geom)
+    state = pi2.init(config, params)
+    key = jax.random.key(args.seed)
+    options = {"xla_backend_optimization_level": 0} if st.fast_compile else None
+    compiled = update.lower(state, key).compile(options)
+    log(f"compiled one full PI2 update (sample, {st.n_rollouts + 1} MJX rollouts, update)")
+
+    # Call i rolls out the noiseless policy i (Step 6 of update i - 1) with the noisy batch of
+    # update i; the last call only evaluates the learned policy.
+    curve, reach_frac, valid_frac, outcomes, traces = [], [], [], [], []
+    swing_frac, best_launch, best_closest = [], [], []
+    n_reached = 0
+    t_loop = time.perf_counter()
+    for i in range(st.n_updates + 1):
+        key, sub = jax.random.split(key)
+        new_state, info = jax.device_get(compiled(state, sub))
+        out = summary(info.noiseless)
+        curve.append(out["cost"])
+        outcomes.append(out)
+        traces.append(info.noiseless_trace)
+        if i == st.n_updates:
+            break
+        noisy = info.rollouts
+        ok = info.valid
+        reach_frac.append(float(np.mean(noisy.reached[ok])) if ok.any() else 0.0)
+        valid_frac.append(float(np.mean(ok)))
+        n_reached += int(np.sum(noisy.reached & ok))
+        swing_frac.append(float(np.mean(noisy.backswing[ok])) if ok.any() else 0.0)
+        best_launch.append(float(np.max(noisy.launch_speed[ok])) if ok.any() else 0.0)
+        best_closest.append(float(np.min(noisy.closest[ok])) if ok.any() else float("nan"))
+        state = new_state
+        log(
+            f"update {i + 1:3d}/{st.n_updates}: noiseless cost {out['cost']:.1f} (reached "
+            f"{out['reached']}, launch {out['launch_speed']:.2f} m/s, min tip "
+            f"{out['min_tip_offset'] * 100:.1f} cm); rollouts reaching the line "
+            f"{reach_frac[-1]:.2f}, with back-swing {swing_frac[-1]:.2f}, best launch "
+            f"{best_launch[-1]:.2f} m/s, closest to target {best_closest[-1]:.2f} m, valid "
+            f"{valid_frac[-1]:.2f} "
+            f"[{time.perf_counter() - t_loop:.0f} s]"
+        )
+    initial, learned = outcomes[0], outcomes[-1]
+    log(
+        f"initial: cost {initial['cost']:.1f}, min tip {initial['min_tip_offset'] * 100:.1f} cm, "
+        f"reached {initial['reached']}; learned: cost {learned['cost']:.1f}, min tip "
+        f"{learned['min_tip_offset'] * 100:.1f} cm, reached {learned['reached']}, speed "
+        f"{learned['ball_speed']:.2f} m/s, target error {learned['target_error'] * 100:.1f} cm"
+    )
+    save_learned_skill(
+        args,
+        "pool_stroke",
+        task.dmp,
+        state.params,
+        section="4.3.5",
+        task_dims=list(pool.TASK_NAMES),
+        cost_initial=initial["cost"],
+        cost_final=learned["cost"],
+        control_dt=dt,
+    )
+
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    ax[0].plot(np.arange(len(curve)), curve, "b.-")
+    ax[0].set(xlabel="PI2 update", ylabel="cost of the noiseless rollout (Eq. 4.5)")
+    ax[0].set_title("learning curve (cf. Fig. 4.12)")
+    ax[1].plot(np.arange(1, len(reach_frac) + 1), reach_frac, "g.-")
+    ax[1].set(xlabel="PI2 update", ylabel="fraction", ylim=(-0.05, 1.05))
+    ax[1].set_title("noisy rollouts whose ball crossed the scan line")
+    save_figure(fig, args.dir, "learning_curve.png")
+
+    t = np.arange(1, n_steps + 1) * dt
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for tr, out, style, name in (
+        (traces[0], initial, "b--", "initial"),
+        (traces[-1], learned, "r-", "learned"),
+    ):
+        ax[0].plot(t, np.asarray(tr.tip_offset) * 100, style, label=name)
+        if out["t_impact"] is not None:
+            ax[0].axvline(out["t_impact"], color=style[0], ls=":", lw=0.8)
+        ax[1].plot(t, np.asarray(tr.ball)[:, 0], style, label=name)
+    ax[0].axhline(-task.cost.backswing_offset * 100, color="k", ls=":", lw=0.8)
+    ax[0].set(xlabel="t [s]", ylabel="cue tip offset [cm]", title="tip offset (impact dotted)")
+    ax[0].legend()
+    ax[1].axhline(float(geom.scan_x), color="k", ls=":", lw=0.8, label="scan line")
+    ax[1].set(xlabel="t [s]", ylabel="ball x along the table [m]", title="cue ball")
+    ax[1].legend()
+    fig.suptitle("Sec. 4.3.5: pool stroke before and after PI2")
+    save_figure(fig, args.dir, "tip_offset.png")
+
+    write_metrics(
+        args.dir,
+        {
+            "cost_initial": initial["cost"],
+            "cost_final": learned["cost"],
+            "min_tip_offset_initial": initial["min_tip_offset"],
+            "min_tip_offset_learned": learned["min_tip_offset"],
+            "ball_speed_initial": initial["ball_speed"],
+            "ball_speed_learned": learned["ball_speed"],
+            "target_error_initial": initial["target_error"],
+            "target_error_learned": learned["target_error"],
+            "n_updates": st.n_updates,
+            "rollouts_per_update": st.n_rollouts,
+            "backswing_learned": learned["backswing"],
+            # Without a single noisy rollout over the line the cost of Eq. (4.5) is flat, PI²'s
+            # update is a plain noise average, and any change of the policy is a random walk.
+            "noisy_rollouts_reached": n_reached,
+            "initial": initial,
+            "learned": learned,
+            "learning_curve": curve,
+            "reach_fraction": reach_frac,
+            "valid_fraction": valid_frac,
+            "backswing_fraction": swing_frac,
+            "best_launch_speed": best_launch,
+            "best_closest_approach": best_closest,
+            "control_dt": dt,
+            "horizon": st.horizon,
+            "noise_std": list(st.noise_std),
+            "wall_time_s": time.perf_counter() - t_start,
+            "backend": jax.default_backend(),
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
