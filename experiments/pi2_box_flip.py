@@ -1,0 +1,141 @@
+"""PI² learns to flip a box upright with chopsticks (thesis Sec. 4.3.6, Eq. 4.6-4.7, Fig. 4.18).
+
+Task (``jaxasm.sim.box_flip``): two task-frame grippers each pinch a free chopstick at 10 N; a
+12-D DMP over the two tip poses (position + roll/pitch/yaw, see the module docstring) drives the
+pose servos. The demonstration is a hand-designed flip: both tips push into the box's near face
+just below its top edge and follow the arc of that point about the far bottom edge, so the box
+tips past its balance point and falls onto its long side (upright). It is marginal by the physics:
+the push that tips the box is close to the one that slides it, and the 10 N grip lets the
+chopsticks slip. The thesis's replayed demonstration succeeded 3 % of the time; this one rarely
+does (1 of 32 with the designed trajectory in a MuJoCo check; see metrics.json for the fitted
+DMP over 200 trials), and
+with no successful rollout in a batch the corrected costs only reward gentleness, so PI² then
+learns to press less (see the report in metrics.json: success rates, valid fractions).
+
+Costs: corrected Eq. (4.6) (f = 1 unless upright; gamma_max only charged past upright) and
+Eq. (4.7) with band-passed gripper accelerations, thesis weights; exploration std of Sec. 4.3.6.
+Success: final roll within 0.1 rad of upright and no overshoot beyond 0.3 rad. Trials are
+noiseless (no exploration) but randomised: box pose (+-2 mm, +-0.02 rad), box friction
+(x0.7-1.3) and mass (x0.8-1.2) drawn from a key per trial; initial and learned policies see the
+same environments.
+
+Quick mode (CPU): MuJoCo's C rollouts, K = 16, 8 updates, 200 + 200 evaluation trials. Full
+mode (GPU): jitted MJX rollouts, K = 512, 20 updates, 1024 + 1024 trials.
+
+Metrics: ``success_rate_initial``, ``success_rate_learned`` (successes / ``n_trials``; a trial
+whose simulation diverged counts as a failure, ``valid_fraction_*`` says how many did),
+``n_trials``, ``n_updates`` (the contract), plus the learning curve, costs and settings.
+"""
+
+from __future__ import annotations
+
+from jaxasm.sim.xla_flags import enable_mjx_cpu_flags
+
+enable_mjx_cpu_flags()  # before JAX creates its CPU backend (full mode runs MJX)
+
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from experiments import _box_flip as bfx  # noqa: E402
+from experiments._common import (  # noqa: E402
+    log,
+    parse_args,
+    pyplot,
+    save_figure,
+    save_learned_skill,
+    write_metrics,
+)
+
+
+def main(argv=None):
+    args = parse_args("pi2_box_flip", __doc__.splitlines()[0], argv)
+    settings = bfx.settings_for(args.quick)
+    t_start = time.perf_counter()
+    problem = bfx.make_problem(settings)
+    err = bfx.reproduction_error(problem, problem.params)
+    log(
+        f"box flip: {settings.backend} rollouts, {problem.task.n_steps} steps of "
+        f"{problem.task.dt * 1e3:.0f} ms, DMP 12 x {settings.n_basis} (demo reproduced to "
+        f"{err * 1e3:.1f} mm/mrad), K={settings.n_rollouts}, {settings.n_updates} updates"
+    )
+    key = jax.random.key(args.seed)
+    learned = bfx.learn(problem, key, log=log)
+    ro = bfx.Rollouts(problem)
+    n, chunk = settings.n_trials, settings.chunk
+    k_eval = jax.random.fold_in(key, bfx.SEED_EVAL_INITIAL)  # same environments for both
+    initial = ro.evaluate(problem.params, k_eval, n, chunk)
+    final = ro.evaluate(learned.state.params, k_eval, n, chunk)
+    rate_i, rate_l = float(initial.success.mean()), float(final.success.mean())
+    log(
+        f"success over {n} randomised noiseless trials: initial {rate_i:.3f}, learned {rate_l:.3f} "
+        f"(valid {initial.valid.mean():.3f} / {final.valid.mean():.3f})"
+    )
+    save_learned_skill(
+        args,
+        "box_flip",
+        problem.cfg,
+        learned.state.params,
+        section="4.3.6",
+        duration=problem.task.duration,
+        n_substeps=problem.task.n_substeps,
+        success_rate_initial=rate_i,
+        success_rate_learned=rate_l,
+        n_updates=settings.n_updates,
+        backend=settings.backend,
+    )
+
+    plt = pyplot()
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    upd = np.arange(len(learned.curve_cost))
+    ax[0].plot(upd, learned.curve_cost, "b.-", label="noiseless policy")
+    ax[0].plot(upd[1:], learned.rollout_cost, "c.:", label="noisy rollouts (mean)")
+    ax[0].set(xlabel="PI2 update", ylabel="cost (Eq. 4.6 + 4.7)", title="learning curve")
+    ax[0].legend()
+    ax[1].plot(upd, learned.curve_success, "g.-", label="noiseless policy")
+    ax[1].plot(upd[1:], learned.rollout_success, "y.:", label="noisy rollouts")
+    ax[1].axhline(rate_l, color="r", ls="--", label=f"learned, {n} trials")
+    ax[1].axhline(rate_i, color="k", ls="--", label=f"initial, {n} trials")
+    ax[1].set(xlabel="PI2 update", ylabel="success rate", ylim=(-0.02, 1.02), title="success")
+    ax[1].legend(fontsize=8)
+    t = np.arange(problem.task.n_steps) * problem.task.dt
+    for res, color, label in ((initial, "k", "initial"), (final, "r", "learned")):
+        for j, i in enumerate(np.flatnonzero(res.valid)[:20]):  # diverged trials left out
+            ax[2].plot(t, res.gamma[i], color, alpha=0.3, lw=0.8, label=label if j == 0 else None)
+    ax[2].axhline(np.pi / 2, color="g", ls=":")
+    ax[2].set(xlabel="t [s]", ylabel="|box roll| [rad]", title="box roll, 20 valid trials each")
+    ax[2].legend()
+    fig.suptitle(f"PI2 box flip with chopsticks ({settings.backend}, K={settings.n_rollouts})")
+    save_figure(fig, args.dir, "learning_curve.png")
+    write_metrics(
+        args.dir,
+        {
+            "success_rate_initial": rate_i,
+            "success_rate_learned": rate_l,
+            "n_trials": n,
+            "n_updates": settings.n_updates,
+            "rollouts_per_update": settings.n_rollouts,
+            "backend": settings.backend,
+            "cost_initial": float(learned.curve_cost[0]),
+            "cost_final": float(learned.curve_cost[-1]),
+            "learning_curve_cost": learned.curve_cost,
+            "learning_curve_success": learned.curve_success,
+            "rollout_cost": learned.rollout_cost,
+            "rollout_success": learned.rollout_success,
+            "n_valid_per_update": learned.n_valid,
+            "valid_fraction_initial": float(initial.valid.mean()),
+            "valid_fraction_learned": float(final.valid.mean()),
+            "demo_reproduction_error": err,
+            "duration_s": problem.task.duration,
+            "control_dt_s": problem.task.dt,
+            "n_basis": settings.n_basis,
+            "noise_std": list(bfx.pi2_config(problem).noise_std),
+            "learn_wall_s": learned.wall_s,
+            "wall_s": time.perf_counter() - t_start,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
