@@ -40,13 +40,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxasm._validate import (
-    check_finite,
     check_int,
     check_positive_scalar,
     check_shape,
     is_concrete,
 )
-from jaxasm.asm.statistics import DEFAULT_MIN_STD, SensorStatistics, fit_statistics
+from jaxasm.asm.statistics import (
+    DEFAULT_MIN_STD,
+    SensorStatistics,
+    check_training_inputs,
+    fit_statistics,
+)
 from jaxasm.dmp.config import DMPConfig, DMPParams, DMPState
 from jaxasm.dmp.fit import fit
 from jaxasm.dmp.rollout import check_params, continue_state, init_state, rollout, step
@@ -97,15 +101,7 @@ def gather_statistics(
     if costs is None:
         costs = jnp.zeros((n,), jnp.result_type(traces, float))
     # fit_statistics' value checks, run here on concrete values: inside the jit they are skipped.
-    check_shape("costs", costs, (n,))
-    check_positive_scalar("critical_cost", critical_cost)
-    check_finite("traces", traces)
-    check_finite("costs", costs)
-    if is_concrete(costs) and is_concrete(critical_cost):
-        if not np.any(np.asarray(costs) < np.asarray(critical_cost)):
-            raise ValueError("costs: no successful trial (every cost >= critical_cost)")
-    if n < 1 or 0 in np.shape(traces):
-        raise ValueError(f"traces must be non-empty [N, T, S], got {list(np.shape(traces))}")
+    check_training_inputs(traces, costs, critical_cost)
     return _fit_statistics(traces, costs, critical_cost, min_std, rel_std_floor)
 
 

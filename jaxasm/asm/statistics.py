@@ -201,6 +201,22 @@ def fit_statistics(
             costs are concrete) no successful trial. Traced with no successful trial, the result
             has ``weight_sum == 0`` and NaN std.
     """
+    check_training_inputs(traces, costs, critical_cost)
+    n_signals = np.shape(traces)[2]
+    x = _as_float(traces)
+    dtype = x.dtype
+    min_std, rel = _floor_args(min_std, rel_std_floor, n_signals, dtype)
+    w = trial_weights(jnp.asarray(costs, dtype), critical_cost)
+    return _fit(x, w, min_std, rel)
+
+
+def check_training_inputs(traces, costs, critical_cost) -> None:
+    """The input checks of ``fit_statistics`` (shapes; values where they are concrete).
+
+    Raises:
+        ValueError: empty or mis-shaped ``traces`` [N, T, S] / ``costs`` [N], NaN/inf, a
+            non-positive ``critical_cost``, or (concrete costs) no successful trial.
+    """
     check_shape("traces", traces, (None, None, None))
     n, n_steps, n_signals = np.shape(traces)
     if n < 1 or n_steps < 1 or n_signals < 1:
@@ -215,11 +231,6 @@ def fit_statistics(
                 "costs: no successful trial (every cost >= critical_cost); the statistics need "
                 "at least one"
             )
-    x = _as_float(traces)
-    dtype = x.dtype
-    min_std, rel = _floor_args(min_std, rel_std_floor, n_signals, dtype)
-    w = trial_weights(jnp.asarray(costs, dtype), critical_cost)
-    return _fit(x, w, min_std, rel)
 
 
 def _fit(x, w, min_std, rel) -> SensorStatistics:
