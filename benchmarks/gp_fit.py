@@ -7,8 +7,9 @@ angles. Here the inputs are n configurations uniform in [-1, 1]^7 rad and the si
 functions of them (unit amplitude, noise std 0.05, the same data for both libraries). Per n:
 
 * jaxasm: ``jaxasm.gp.fit(X, Y)`` for all six outputs as one vmapped program, float64
-  (``jax_enable_x64``), once with ``n_restarts=0`` (one start per output, like scikit-learn's
-  default) and once with the default restarts. The compile is excluded: a first call with
+  (``jax_enable_x64``), with the default settings (one data-derived start per output, like
+  scikit-learn's default of no optimiser restarts: ``fit_ratio``) and, as an extra row, with two
+  random restarts (``fit_ratio_restarts``). The compile is excluded: a first call with
   ``max_iter=1`` compiles the same program (limits are traced), and every timed call waits for
   its result.
 * scikit-learn: six ``GaussianProcessRegressor(ConstantKernel() * RBF(ones(7)) + WhiteKernel())``
@@ -28,18 +29,17 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.metadata
+import os
 import sys
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from benchmarks._timing import machine_info, time_call, write_json  # noqa: E402
-from jaxasm.gp import (  # noqa: E402
+from benchmarks._timing import machine_info, time_call, write_json
+from jaxasm.gp import (
+    DEFAULT_RESTARTS,
     condition,
     fit,
     optimize_hyperparameters,
@@ -53,6 +53,7 @@ QUICK_SIZES = (150, 600)
 N_QUERY = 1000
 NOISE = 0.05
 TARGET_N, TARGET_RATIO = 600, 5.0
+RESTARTS = 2  # the extra row: the data-derived start plus two random restarts
 LML_TOL = 1e-3  # nats: "equal or better" allows this much below scikit-learn
 DEFAULT_JSON = "benchmarks/results/gp_fit.json"
 
@@ -68,13 +69,23 @@ def make_data(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def blas_limit(threads: int | None):
-    """Context limiting BLAS threads via threadpoolctl (a no-op without it or for ``None``)."""
+    """Context limiting BLAS threads via threadpoolctl (a no-op without it or for ``None``).
+
+    threadpoolctl only reaches libraries already loaded, and there are two OpenBLAS copies here:
+    NumPy's, and SciPy's, which jaxlib's LAPACK kernels (potrf, trsm) and scikit-learn's
+    ``scipy.linalg`` calls both use and which loads only with the first of them. Both are loaded
+    first, so the limit holds for both libraries. (Before this, SciPy's copy kept 2 threads inside
+    XLA's 2 intra-op threads: a batched 600 x 600 Cholesky took 0.6 s instead of 0.05 s.)
+    """
     if threads is None:
         return contextlib.nullcontext()
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
         return contextlib.nullcontext()
+    with contextlib.suppress(ImportError):
+        import scipy.linalg  # noqa: F401
+    jax.block_until_ready(jnp.linalg.cholesky(jnp.eye(2)))  # loads jaxlib's LAPACK backend
     return threadpool_limits(limits=threads, user_api="blas")
 
 
@@ -141,27 +152,32 @@ def bench_sklearn(x, y, x_query):
     }
 
 
-def run_size(n: int, repeats: int, with_sklearn: bool) -> dict:
+def run_size(n: int, repeats: int, with_sklearn: bool, restarts: bool = True) -> dict:
     x, y = make_data(n)
     x_query = np.random.default_rng(1).uniform(-1.0, 1.0, (N_QUERY, D))
     row = {"n": n, "d": D, "m": M}
+    if hasattr(os, "getloadavg"):  # the machine may be shared: 1, 5, 15-minute load at the start
+        row["load_average"] = list(os.getloadavg())
     sk = bench_sklearn(x, y, x_query) if with_sklearn else None
-    one = bench_jaxasm(x, y, x_query, 0, repeats)
-    default = bench_jaxasm(x, y, x_query, 2, repeats)
-    for name, res in (("jaxasm", one), ("jaxasm_default", default)):
-        row[name] = {k: v for k, v in res.items() if k not in ("mean", "var")}
-    row["jaxasm"]["n_restarts"], row["jaxasm_default"]["n_restarts"] = 0, 2
+    one = bench_jaxasm(x, y, x_query, DEFAULT_RESTARTS, repeats)
+    more = bench_jaxasm(x, y, x_query, RESTARTS, repeats) if restarts else None
+    row["jaxasm"] = {k: v for k, v in one.items() if k not in ("mean", "var")}
+    row["jaxasm"]["n_restarts"] = DEFAULT_RESTARTS
+    if more is not None:
+        row["jaxasm_restarts"] = {k: v for k, v in more.items() if k not in ("mean", "var")}
+        row["jaxasm_restarts"]["n_restarts"] = RESTARTS
     if sk is not None:
         row["sklearn"] = {k: v for k, v in sk.items() if k not in ("mean", "var")}
         ours = np.asarray(one["log_marginal_likelihood"])
         theirs = np.asarray(sk["log_marginal_likelihood"])
         row["lml_minus_sklearn"] = (ours - theirs).tolist()
-        row["lml_default_minus_sklearn"] = (
-            np.asarray(default["log_marginal_likelihood"]) - theirs
-        ).tolist()
         row["equal_or_better_lml"] = bool(np.all(ours >= theirs - LML_TOL))
         row["fit_ratio"] = sk["fit_s"] / one["fit_s"]
-        row["fit_ratio_default"] = sk["fit_s"] / default["fit_s"]
+        if more is not None:
+            row["lml_restarts_minus_sklearn"] = (
+                np.asarray(more["log_marginal_likelihood"]) - theirs
+            ).tolist()
+            row["fit_ratio_restarts"] = sk["fit_s"] / more["fit_s"]
         row["predict_ratio"] = sk["predict_s"] / one["predict_s"]
         # sklearn's std includes the WhiteKernel noise; ours is the latent variance
         row["max_abs_mean_difference"] = float(np.max(np.abs(one["mean"] - sk["mean"])))
@@ -169,17 +185,17 @@ def run_size(n: int, repeats: int, with_sklearn: bool) -> dict:
 
 
 def print_row(row: dict) -> None:
-    n, ours, dflt = row["n"], row["jaxasm"], row["jaxasm_default"]
+    n, ours, more = row["n"], row["jaxasm"], row.get("jaxasm_restarts")
+    extra = f", {more['fit_s']:.2f} s ({1 + RESTARTS} starts)" if more else ""
     print(
-        f"\nn = {n}: jaxasm fit {ours['fit_s']:.2f} s (1 start), {dflt['fit_s']:.2f} s "
-        f"(3 starts); compile + first call {ours['compile_and_first_call_s']:.1f} s; "
-        f"iterations {ours['n_iter']}"
+        f"\nn = {n}: jaxasm fit {ours['fit_s']:.2f} s (default, 1 start){extra}; compile + "
+        f"first call {ours['compile_and_first_call_s']:.1f} s; evaluations {ours['n_eval']}"
     )
     if "sklearn" in row:
         sk = row["sklearn"]
+        extra = f" ({1 + RESTARTS} starts: {row['fit_ratio_restarts']:.1f}x)" if more else ""
         print(
-            f"  scikit-learn six fits {sk['fit_s']:.2f} s -> ratio {row['fit_ratio']:.1f}x "
-            f"(default restarts: {row['fit_ratio_default']:.1f}x)"
+            f"  scikit-learn six fits {sk['fit_s']:.2f} s -> ratio {row['fit_ratio']:.1f}x{extra}"
         )
         print("  log marginal likelihood per output (jaxasm | scikit-learn):")
         for a, b in zip(ours["log_marginal_likelihood"], sk["log_marginal_likelihood"]):
@@ -192,13 +208,97 @@ def print_row(row: dict) -> None:
     print(f"  real-time single point, 6 outputs: {ours['predict_point_us']:.0f} us")
 
 
+def _x64():
+    """Context with ``jax_enable_x64`` on (float64 fits), leaving the caller's setting after."""
+    enable = getattr(jax, "enable_x64", None)
+    if enable is None:  # older/newer jax: the experimental spelling
+        from jax.experimental import enable_x64 as enable
+    return enable(True)
+
+
+def float64_matmul_rate(n: int | None = None) -> float:
+    """Measured float64 matrix-product rate (flop/s) of the default device: the floor's peak.
+
+    ``n`` defaults to 4096 on an accelerator and 1024 on a CPU (seconds, not minutes).
+    """
+    n = n or (1024 if jax.default_backend() == "cpu" else 4096)
+    a = jnp.asarray(np.random.default_rng(0).standard_normal((n, n)), jnp.float64)
+    mm = jax.jit(lambda a: jnp.dot(a, a, precision=jax.lax.Precision.HIGHEST))
+    return 2 * n**3 / time_call(mm, a, repeats=5, warmup=2)
+
+
+def linalg_flops_per_evaluation(n: int, m: int = M) -> float:
+    """Flops of the dense linear algebra in one marginal-likelihood evaluation of m outputs.
+
+    Per output: Cholesky n^3 / 3 plus K^-1 from the factor n^3 (LAPACK's potri count: triangular
+    inverse and its Gram product, 2 n^3 / 3; jaxasm's GEMM-based form does about twice that), plus
+    the two triangular solves for alpha (2 n^2). The kernel matrix and gradient contractions
+    (O(n^2 d)) are left out, so the floor is a lower bound.
+    """
+    return m * (n**3 / 3 + 2 * n**3 / 3 + 2 * n**2)
+
+
+def gpu_rows(n: int = 1800, n_query: int = N_QUERY) -> list[dict]:
+    """Rows for ``benchmarks.gpu``: the n-point, 6-output GP fit and prediction on the device.
+
+    Fit: ``jaxasm.gp.fit`` with ``n_restarts=0`` (as the CPU comparison), float64, compile
+    excluded. Floor: the loop steps the vmapped L-BFGS ran (its slowest output's evaluation
+    count, plus one for ``condition``) times :func:`linalg_flops_per_evaluation` over the
+    measured float64 matrix-product rate; ``vs_floor`` is measured / floor. Predict: mean and
+    variance at ``n_query`` points (floor: the [n*, n] kernel times alpha and L^-1 products,
+    2 m n* n (n + 1) flops). scikit-learn is not needed here.
+    """
+    with _x64():
+        rate = float64_matmul_rate()
+        x, y = make_data(n)
+        x_query = np.random.default_rng(1).uniform(-1.0, 1.0, (n_query, D))
+        res = bench_jaxasm(x, y, x_query, 0, repeats=1)
+        steps = int(np.max(res["n_eval"])) + 1
+        fit_floor = steps * linalg_flops_per_evaluation(n) / rate
+        predict_floor = 2 * M * n_query * n * (n + 1) / rate
+        common = {"n": n, "d": D, "m": M, "fp64_flop_per_s": rate}
+        return [
+            {
+                "what": f"GP fit (n={n}, d={D}, {M} outputs, f64)",
+                "batch": n,
+                "seconds": res["fit_s"],
+                "per_s": steps / res["fit_s"],  # vmapped L-BFGS evaluations per second
+                "floor_s": fit_floor,
+                "vs_floor": res["fit_s"] / fit_floor,
+                "compile_s": res["compile_and_first_call_s"],
+                "loop_steps": steps,
+                "n_iter": res["n_iter"],
+                "log_marginal_likelihood": res["log_marginal_likelihood"],
+                **common,
+            },
+            {
+                "what": f"GP predict mean+var ({n_query} pts, {M} outputs)",
+                "batch": n_query,
+                "seconds": res["predict_s"],
+                "per_s": n_query / res["predict_s"],
+                "floor_s": predict_floor,
+                "vs_floor": res["predict_s"] / predict_floor,
+                "predict_point_us": res["predict_point_us"],
+                **common,
+            },
+        ]
+
+
 def main(argv=None) -> int:
     """Run the benchmark, print the table and the target check, write the JSON."""
+    with _x64():
+        return _main(argv)
+
+
+def _main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help=f"sizes {QUICK_SIZES}, 1 repeat")
     parser.add_argument("--sizes", type=int, nargs="+", help="override the training-set sizes")
     parser.add_argument("--blas-threads", type=int, default=1, help="BLAS threads (default 1)")
     parser.add_argument("--no-sklearn", action="store_true", help="time jaxasm only")
+    parser.add_argument(
+        "--no-restarts", action="store_true", help=f"skip the {1 + RESTARTS}-start jaxasm row"
+    )
     parser.add_argument("--json", default=DEFAULT_JSON, help=f"output path ({DEFAULT_JSON})")
     args = parser.parse_args(argv)
     sizes = tuple(args.sizes) if args.sizes else (QUICK_SIZES if args.quick else SIZES)
@@ -210,15 +310,16 @@ def main(argv=None) -> int:
             print("scikit-learn not installed: timing jaxasm only")
             with_sklearn = False
 
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
     print(
         f"GP fit, d = {D}, {M} outputs; jax {jax.__version__} on {jax.devices()[0]}, "
-        f"float64; BLAS threads {args.blas_threads}"
+        f"float64; BLAS threads {args.blas_threads}; load average {load}"
     )
     rows = []
     with blas_limit(args.blas_threads):
         for n in sizes:
             repeats = 1 if args.quick or n > 1000 else 3
-            rows.append(run_size(n, repeats, with_sklearn))
+            rows.append(run_size(n, repeats, with_sklearn, not args.no_restarts))
             print_row(rows[-1])
 
     target = next((r for r in rows if r["n"] == TARGET_N and "fit_ratio" in r), None)
@@ -229,7 +330,7 @@ def main(argv=None) -> int:
         met = target["fit_ratio"] >= TARGET_RATIO and target["equal_or_better_lml"]
         summary.update(
             fit_ratio=target["fit_ratio"],
-            fit_ratio_default=target["fit_ratio_default"],
+            fit_ratio_restarts=target.get("fit_ratio_restarts"),
             equal_or_better_lml=target["equal_or_better_lml"],
             meets_target=met,
         )
@@ -255,6 +356,8 @@ def main(argv=None) -> int:
             "dtype": "float64",
             "statistic": "median seconds per call (scikit-learn fits: one run)",
             "lml_tolerance": LML_TOL,
+            "load_average_start": load,
+            "load_average_end": os.getloadavg() if load is not None else None,
         },
         "rows": rows,
         "summary": summary,

@@ -25,6 +25,7 @@ from jaxasm.gp.kernel import kernel_matrix, kernel_row, se_kernel
 from jaxasm.gp.kmeans import kmeans, nearest_points, select_configurations
 from jaxasm.gp.linalg import cho_inverse, cholesky_with_jitter
 from jaxasm.gp.regression import (
+    DEFAULT_RESTARTS,
     JITTER,
     FitInfo,
     GPHyperparameters,
@@ -53,6 +54,7 @@ from jaxasm.gp.transform import (
 )
 
 __all__ = [
+    "DEFAULT_RESTARTS",
     "JITTER",
     "FitInfo",
     "GPHyperparameters",

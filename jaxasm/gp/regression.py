@@ -52,6 +52,12 @@ from jaxasm.gp.optimize import Settings
 # Relative diagonal jitter (times sigma_f^2) added before Cholesky, keyed by dtype.
 JITTER = {np.dtype("float32"): 1e-6, np.dtype("float64"): 1e-10}
 LOG_BOUND = 25.0  # log hyperparameters stay within +-LOG_BOUND of their data-derived scale
+# Random restarts by default: none. The data-derived start (sigma_f^2 = mean y^2, l_d = sqrt(d)
+# std(x_d)) reached scikit-learn's optimum, or a higher one, on every output of the benchmark
+# (benchmarks/gp_fit.py, n = 150, 600, 1800), and two extra restarts never raised the likelihood
+# by more than 1e-5 nats there while costing up to twice the fit time. Multi-modal problems can
+# ask for n_restarts > 0 (the calibration experiments use 2); the convergence test is the same.
+DEFAULT_RESTARTS = 0
 LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -490,7 +496,7 @@ def optimize_hyperparameters(
     *,
     key=None,
     init: GPHyperparameters | None = None,
-    n_restarts: int = 2,
+    n_restarts: int = DEFAULT_RESTARTS,
     max_iter: int = 100,
     screen_iter: int = 5,
     gtol: float = 1e-5,
@@ -521,7 +527,8 @@ def optimize_hyperparameters(
         key: PRNG key for the random starts; ``None`` uses ``jax.random.key(0)``
             (deterministic).
         init: start 0 (positive; leading [m] axis for m outputs), e.g. a previous fit.
-        n_restarts: random starts besides start 0 (>= 0).
+        n_restarts: random starts besides start 0 (>= 0); ``DEFAULT_RESTARTS`` (0) says why
+            none by default.
         max_iter: L-BFGS iterations per stage at most (>= 1).
         screen_iter: iterations every start gets before the best one is kept (>= 1).
         gtol, ftol: stopping tolerances (see above).
@@ -581,7 +588,7 @@ def fit(
     y,
     *,
     key=None,
-    n_restarts: int = 2,
+    n_restarts: int = DEFAULT_RESTARTS,
     max_iter: int = 100,
     jitter=None,
     **options,
@@ -601,7 +608,8 @@ def fit(
         x: [n, d] training inputs theta_i (joint angles).
         y: [n] targets, or [n, m] for m independent outputs (e.g. the six pose corrections).
         key: PRNG key for the random restarts (``None``: a fixed key, deterministic).
-        n_restarts: random starts besides the data-derived one.
+        n_restarts: random starts besides the data-derived one (default none; see
+            ``DEFAULT_RESTARTS``).
         max_iter: L-BFGS iterations per output at most.
         jitter: relative diagonal jitter; default ``JITTER`` for the dtype.
         **options: further keyword arguments of :func:`optimize_hyperparameters`.

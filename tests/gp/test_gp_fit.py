@@ -12,7 +12,7 @@ def fitted(data):
     """The default fit (float64, data-derived start plus two random restarts) of both outputs."""
     with jax.enable_x64(True):
         x, y, _ = data
-        hp, info = optimize_hyperparameters(x, y, key=jax.random.key(3))
+        hp, info = optimize_hyperparameters(x, y, key=jax.random.key(3), n_restarts=2)
         return hp, info, condition(x, y, hp)
 
 
@@ -55,7 +55,7 @@ def test_fit_equals_condition_on_its_hyperparameters_and_is_deterministic(data, 
     with jax.enable_x64(True):
         x, y, x_star = data
         hp, _, model = fitted
-        again = fit(x, y, key=jax.random.key(3))
+        again = fit(x, y, key=jax.random.key(3), n_restarts=2)
         np.testing.assert_array_equal(again.log_marginal_likelihood, model.log_marginal_likelihood)
         for a, b in zip(again.hyperparameters, hp):
             np.testing.assert_array_equal(a, b)
