@@ -5,16 +5,19 @@ cup beside it and an obstacle between them. Four DMPs, each learned from one syn
 demonstration (minimum-jerk with a characteristic shape) and generalised to the scene:
 
 1. grasp: from the pre-grasp to the bottle (goal set from the bottle's pose), then the fingers
-   close with the position PD + knuckle-torque PI of Eq. (5.10);
+   close with the position PD + knuckle-torque PI of Eq. (5.10). The bottle is grasped at its
+   centre of mass and deep in the hand (``GRASP_OFFSET``): a fingertip pinch at its widest line
+   lost a contact while turning back upright and the bottle pivoted out and fell;
 2. pour: lift, carry over to the cup and tilt the bottle by 100 degrees (position DMP plus a
    quaternion DMP, Eq. 5.3). Its goal is set relative to the cup, and the cup is moved 0.3 s
    after the movement has started (goal change after onset, Sec. 4.2.3 / Fig. 4.6 second row);
    an obstacle on the way is avoided by the end-effector coupling term of Eq. (3.16)-(3.17)
    (beta = 20 / pi as in Sec. 4.2.3; gamma = 3000 with the decay length exp(-d / 0.2 m) of
-   ``dmp.obstacle_coupling``: with the thesis's gamma = 1000 the hand still grazed this 2.5 cm
-   ball, clearance -0.4 cm in the plan, against -1.2 cm without the coupling);
-3. upright: back to an upright pose at a manually chosen place;
-4. place and release: down to the table, fingers open.
+   ``dmp.obstacle_coupling``; the 2.5 cm ball sits on the uncoupled path, clearance -0.4 cm in
+   that plan; the coupled plan clears it by 1.6 cm, by 0.9 cm with the thesis's gamma = 1000);
+3. upright: back to an upright pose above the place mark;
+4. place and release: down to PLACE_GAP above the table, fingers open (the knuckle-torque
+   integral is dropped at release) and the bottle drops onto the table and stands.
 
 Each DMP starts from the position and velocity the previous one reached (Sec. 3.4). The plan is
 integrated at 1 ms (the obstacle term turns the velocity quickly) and tracked at
@@ -23,14 +26,15 @@ quaternion orientation feedback) in MJX.
 
 Metrics (``metrics.json``):
     ``success``        bottle lifted (>= 5 cm), tilted past 80 degrees over the cup, still in the
-                       hand after the pour, placed upright (tilt < 0.2 rad) near the place mark;
+                       hand after the pour, placed upright (tilt < 0.2 rad) near the place mark
+                       and released (standing on the table, no fingertip or palm pressure);
                        the pour goal reached within 3 cm; the obstacle cleared; no divergence.
     ``goal_error``     m, hand position at the end of the pour DMP minus the goal moved after onset
                        (executed in simulation).
     ``min_clearance``  m, smallest distance from the executed end-effector path to the obstacle's
                        surface (> 0: avoided).
     plus the plan's own values, the clearance the plan would have had without the coupling term,
-    and the bottle's lift, tilt, final tilt and placement error.
+    and the bottle's lift, tilt, final tilt, placement error, final height and pad pressure.
 """
 
 from __future__ import annotations
@@ -54,7 +58,11 @@ from jaxasm.sim import control, spatial  # noqa: E402
 
 PLAN_DT = 0.001  # s, DMP integration step (the obstacle term needs dt <~ 1e-3)
 N_SUB = 2  # physics steps (2 ms) per control step
-GRASP_OFFSET = 0.065  # m, grasp site this far before the bottle's axis (distal links around it)
+# m, grasp site this far before the bottle's axis: the bottle sits deep in the hand, the proximal
+# links straddle it and the distal links reach past its far side. With 6.5 cm (the flashlight's
+# offset) only the fingertips touched the bottle near its widest line; turning back upright,
+# finger 1 lost contact and the bottle pivoted out about the remaining two contacts and fell.
+GRASP_OFFSET = 0.03
 GRASP_ABOVE = 0.0  # m, grasp site above the bottle's centre (at the centre: no gravity torque
 # on the grasp when the bottle is horizontal; 5 cm above, it slid out of the fingers while turning
 # back upright)
@@ -129,7 +137,7 @@ def qmul(a, b):
     return np.asarray(spatial.quat_mul(jnp.asarray(a), jnp.asarray(b)))
 
 
-def plan(settings: Settings, p0, q0, bottle, cup, obstacle, obstacle_radius, couple=True):
+def plan(settings: Settings, p0, q0, bottle, cup, obstacle, obstacle_radius, place, couple=True):
     """The four-DMP plan at PLAN_DT: positions, velocities [T, 3], quats [T, 4], omega [T, 3]."""
     st = settings
     n = {
@@ -149,9 +157,11 @@ def plan(settings: Settings, p0, q0, bottle, cup, obstacle, obstacle_radius, cou
         return top - np.array([GRASP_OFFSET, 0.0, 0.0]) - GRASP_ABOVE * axis
 
     moved_cup = cup + np.array([*st.cup_move, 0.0])
-    upright_goal = np.array([0.66, 0.15, 0.2])
-    # Released with the bottle's base PLACE_GAP above the table: the bottle slides up to ~1 cm
-    # along the fingers while pouring, and pressing it into the table knocks it over.
+    # Upright above the place mark (the hand is GRASP_OFFSET before the bottle's axis).
+    upright_goal = np.array([place[0] - GRASP_OFFSET, place[1], 0.2])
+    # Released with the bottle's base PLACE_GAP above the table: the bottle slips ~5 mm along the
+    # fingers while pouring, and pressing it into the table could knock it over; it drops the
+    # remaining ~7 mm and stands.
     place_goal = np.array([*upright_goal[:2], BOTTLE_HALF + GRASP_ABOVE + PLACE_GAP])
     goals = [grasp_goal, pour_goal(cup), upright_goal, place_goal]
     lengths = [n["grasp"], n["pour"], n["upright"], n["place"]]
@@ -225,7 +235,11 @@ def finger_schedule(settings: Settings, n_total, n):
 
 
 def execute(spec, mj_model, reference, fingers, torque_des, dt):
-    """Track the reference in MJX; returns ee position, bottle pose and divergence per step."""
+    """Track the reference in MJX.
+
+    Returns per control step: ee position [T, 3], bottle position [T, 3] and quaternion [T, 4],
+    ``diverged`` [T] and the fingertip/palm pad pressures [T, 4] (N).
+    """
     model = mjx.put_model(mj_model)
     d = mujoco.MjData(mj_model)
     mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
@@ -247,6 +261,9 @@ def execute(spec, mj_model, reference, fingers, torque_des, dt):
             ref = control.ArmReference(p, v, q, w)
             tau, arm = control.arm_position_torque(spec, model, data, ref, q_post, gains, arm, dt)
             zeros = jnp.zeros(3)
+            # Releasing (set point 0) drops the knuckle-torque integral: wound up while holding,
+            # it kept the thumb squeezing for ~0.5 s after the fingers were told to open.
+            integral = jnp.where(tq > 0, integral, 0.0)
             tf, ts, integral = control.finger_torque(
                 spec,
                 model,
@@ -262,7 +279,13 @@ def execute(spec, mj_model, reference, fingers, torque_des, dt):
             )
             ctrl = control.compose_ctrl(spec, data.ctrl, tau, tf, ts)
             state = sim.step(spec, model, state, ctrl, N_SUB)
-            out = (sens.ee_pos, sens.object_pos[0], sens.object_quat[0], state.diverged)
+            out = (
+                sens.ee_pos,
+                sens.object_pos[0],
+                sens.object_quat[0],
+                state.diverged,
+                sens.finger_pressure,
+            )
             return (state, arm, integral), out
 
         carry = (state, arm, jnp.zeros(3))
@@ -316,8 +339,8 @@ def main(argv=None):
     place = d.site_xpos[mj_model.site("place").id].copy()
 
     log("planning four sequenced DMPs (with and without the obstacle coupling)")
-    ref = plan(settings, p0, q0, bottle, cup, obstacle, radius)
-    ref_free = plan(settings, p0, q0, bottle, cup, obstacle, radius, couple=False)
+    ref = plan(settings, p0, q0, bottle, cup, obstacle, radius, place)
+    ref_free = plan(settings, p0, q0, bottle, cup, obstacle, radius, place, couple=False)
     dt = N_SUB * spec.timestep
     stride = int(round(dt / PLAN_DT))
     control_ref = {k: ref[k][::stride] for k in ("pos", "vel", "quat", "omega", "segment")}
@@ -325,7 +348,7 @@ def main(argv=None):
     fingers, torque_des = finger_schedule(settings, n_total, ref["n"])
     fingers, torque_des = fingers[::stride], torque_des[::stride]
     log(f"executing {len(control_ref['pos'])} control steps of {dt * 1e3:.0f} ms in MJX")
-    ee, bottle_pos, bottle_quat, diverged = execute(
+    ee, bottle_pos, bottle_quat, diverged, pressure = execute(
         spec, mj_model, control_ref, fingers, torque_des, dt
     )
 
@@ -345,12 +368,16 @@ def main(argv=None):
     held = float(np.linalg.norm(bottle_pos[end_up] - ee[end_up]))
     final_tilt = float(tilt[-1])
     place_error = float(np.linalg.norm(bottle_pos[-1, :2] - place[:2]))
+    final_pressure = float(pressure[-1].max())
     checks = {
         "lifted": lift >= 0.05,
         "poured": float(tilt[pour_steps].max()) >= np.deg2rad(80.0),
         "held_after_pour": held < 0.12,
         "placed_upright": final_tilt < 0.2 and abs(bottle_pos[-1, 2] - BOTTLE_HALF) < 0.02,
         "placed_near_mark": place_error < 0.05,
+        # Standing on the table by itself: no pad pressure and the base on the table (held in
+        # the fingers, it would hang PLACE_GAP minus the slip above it).
+        "released": final_pressure < 0.05 and abs(bottle_pos[-1, 2] - BOTTLE_HALF) < 0.003,
         "goal_reached": goal_error < 0.03,
         "obstacle_cleared": min_clear > 0.0,
         "no_divergence": not bool(diverged.any()),
@@ -410,6 +437,8 @@ def main(argv=None):
             "bottle_max_tilt": float(tilt[pour_steps].max()),
             "bottle_final_tilt": final_tilt,
             "place_error": place_error,
+            "final_bottle_height": float(bottle_pos[-1, 2]),
+            "final_pad_pressure": final_pressure,
             "checks": checks,
             "control_dt": dt,
             "plan_dt": PLAN_DT,
