@@ -46,7 +46,7 @@ class Settings:
     duration: float = 4.0
     n_basis: int = 60
     n_rollouts: int = 16
-    n_updates: int = 8
+    n_updates: int = 12
     n_curve: int = 16
     n_trials: int = 200
     chunk: int = 100

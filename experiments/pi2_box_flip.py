@@ -3,14 +3,13 @@
 Task (``jaxasm.sim.box_flip``): two task-frame grippers each pinch a free chopstick at 10 N; a
 12-D DMP over the two tip poses (position + roll/pitch/yaw, see the module docstring) drives the
 pose servos. The demonstration is a hand-designed flip: both tips push into the box's near face
-just below its top edge and follow the arc of that point about the far bottom edge, so the box
-tips past its balance point and falls onto its long side (upright). It is marginal by the physics:
-the push that tips the box is close to the one that slides it, and the 10 N grip lets the
-chopsticks slip. The thesis's replayed demonstration succeeded 3 % of the time; this one rarely
-does (1 of 32 with the designed trajectory in a MuJoCo check; see metrics.json for the fitted
-DMP over 200 trials), and
-with no successful rollout in a batch the corrected costs only reward gentleness, so PI² then
-learns to press less (see the report in metrics.json: success rates, valid fractions).
+3 cm above the table and follow the arc of that point about the far bottom edge (the servo target
+a few millimetres into the face and up along it, so friction helps lift), then withdraw. It
+succeeds in some of the randomised trials (the thesis's replayed demonstration: 3 %): with a low
+friction draw the box slides instead of tipping, and the sweep stops just short of the balance
+point (67 degrees), so in many trials the box rises to about 1.1 rad and falls back when the
+tips withdraw. PI² learns to carry it over more often (in the quick run chopstick 2 ends the
+sweep pressing about 2.5 mm deeper into the face; the sweep angle is unchanged).
 
 Costs: corrected Eq. (4.6) (f = 1 unless upright; gamma_max only charged past upright) and
 Eq. (4.7) with band-passed gripper accelerations, thesis weights; exploration std of Sec. 4.3.6.
@@ -19,7 +18,7 @@ noiseless (no exploration) but randomised: box pose (+-2 mm, +-0.02 rad), box fr
 (x0.7-1.3) and mass (x0.8-1.2) drawn from a key per trial; initial and learned policies see the
 same environments.
 
-Quick mode (CPU): MuJoCo's C rollouts, K = 16, 8 updates, 200 + 200 evaluation trials. Full
+Quick mode (CPU): MuJoCo's C rollouts, K = 16, 12 updates, 200 + 200 evaluation trials. Full
 mode (GPU): jitted MJX rollouts, K = 512, 20 updates, 1024 + 1024 trials.
 
 Metrics: ``success_rate_initial``, ``success_rate_learned`` (successes / ``n_trials``; a trial

@@ -11,10 +11,13 @@
 <mujoco model="chopsticks">
   <compiler angle="radian" autolimits="true"/>
 
+  <!-- Servo stiffness 500 N/m (was 1500): the push on the box is set by the tracking offset,
+       1 mm per 0.5 N, so millimetres of box-pose noise do not turn into newtons of shove. Pad
+       contacts solref 0.01 (was 0.004, at the 2 * timestep limit of Euler). -->
   <default>
     <default class="cs_slide">
-      <joint type="slide" damping="40" armature="0.05"/>
-      <position kp="1500" ctrlrange="-0.5 0.5"/>
+      <joint type="slide" damping="25" armature="0.05"/>
+      <position kp="500" ctrlrange="-0.5 0.5"/>
     </default>
     <default class="cs_hinge">
       <joint type="hinge" damping="2" armature="0.01"/>
@@ -25,7 +28,7 @@
       <site type="box" size="0.016 0.004 0.013" group="3" rgba="1 0.2 0.2 0.4"/>
     </default>
     <default class="chopstick">
-      <geom type="capsule" size="0.004" contype="2" conaffinity="1" friction="0.6 0.005 0.0001"
+      <geom type="capsule" size="0.004" contype="2" conaffinity="1" friction="0.5 0.005 0.0001"
             rgba="0.85 0.7 0.45 1"/>
     </default>
   </default>
@@ -57,8 +60,12 @@
     </body>
     <body name="chopstick1" pos="0.45 -0.22 0.12">
       <freejoint name="chopstick1"/>
-      <!-- Axial inertia raised to 1e-6 (a 4 mm rod has 1.6e-7) to keep Euler at 2 ms stable. -->
-      <inertial pos="0 0.05 0" mass="0.02" diaginertia="1.6e-4 1e-6 1.6e-4"/>
+      <!-- Axial inertia raised to 1e-5 (a 4 mm rod has 1.6e-7, the washer of Fig. 4.14 adds
+           little): with 1e-6, 5-20 % of the flips went 'Nan/Inf in QACC' on the chopstick DOFs
+           under Euler at 2 ms; with 1e-5 (and 8 solver iterations, box_scene.xml) none in the
+           ~800 rollouts of a quick pi2_box_flip run (a capsule is symmetric about its axis, so
+           only the spin-up time of its free roll changes). -->
+      <inertial pos="0 0.05 0" mass="0.02" diaginertia="1.6e-4 1e-5 1.6e-4"/>
       <geom name="chopstick1" class="chopstick" fromto="0 -0.07 0 0 0.17 0"/>
       <site name="cs1_tip" type="sphere" size="0.005" pos="0 0.174 0" group="3"/>
     </body>
@@ -87,7 +94,7 @@
     </body>
     <body name="chopstick2" pos="0.55 -0.22 0.12">
       <freejoint name="chopstick2"/>
-      <inertial pos="0 0.05 0" mass="0.02" diaginertia="1.6e-4 1e-6 1.6e-4"/>
+      <inertial pos="0 0.05 0" mass="0.02" diaginertia="1.6e-4 1e-5 1.6e-4"/>
       <geom name="chopstick2" class="chopstick" fromto="0 -0.07 0 0 0.17 0"/>
       <site name="cs2_tip" type="sphere" size="0.005" pos="0 0.174 0" group="3"/>
     </body>
@@ -95,13 +102,13 @@
 
   <contact>
     <pair geom1="cs1_pad_a" geom2="chopstick1" condim="4" friction="1.0 1.0 0.02 0.0001 0.0001"
-          solref="0.004 1" solimp="0.95 0.99 0.001"/>
+          solref="0.01 1" solimp="0.95 0.99 0.001"/>
     <pair geom1="cs1_pad_b" geom2="chopstick1" condim="4" friction="1.0 1.0 0.02 0.0001 0.0001"
-          solref="0.004 1" solimp="0.95 0.99 0.001"/>
+          solref="0.01 1" solimp="0.95 0.99 0.001"/>
     <pair geom1="cs2_pad_a" geom2="chopstick2" condim="4" friction="1.0 1.0 0.02 0.0001 0.0001"
-          solref="0.004 1" solimp="0.95 0.99 0.001"/>
+          solref="0.01 1" solimp="0.95 0.99 0.001"/>
     <pair geom1="cs2_pad_b" geom2="chopstick2" condim="4" friction="1.0 1.0 0.02 0.0001 0.0001"
-          solref="0.004 1" solimp="0.95 0.99 0.001"/>
+          solref="0.01 1" solimp="0.95 0.99 0.001"/>
   </contact>
 
   <actuator>

@@ -418,10 +418,14 @@ def trace_costs(task: BoxFlipTask, trace: Trace) -> jax.Array:
 def dmp_config(n_basis: int = 60) -> dmp.DMPConfig:
     """The 12-D DMP of Sec. 4.3.6 (one canonical system, 12 transformation systems).
 
-    60 kernels reproduce the demonstration to 2.5 mm / 2.5 mrad (20 kernels: 2.4 cm), which
-    matters for a push of a few millimetres.
+    60 kernels reproduce the demonstration to 1 mm / 1 mrad (20 kernels: 2.4 cm), which
+    matters for a push of a few millimetres. The canonical system ends at s_min = 0.05 (Eq. 3.4
+    footnote, alpha = -ln s_min), not 0.001: the flip happens late in the 4 s movement (the
+    sweep ends at 3 s), and the forcing term, through which PI² explores, is scaled by s; with
+    s_min = 0.001 the exploration at 3 s is 1/50 of its early size (0.2 mm in z at the thesis's
+    noise), so the end of the sweep could not be learned. With 0.05 it is 2 mm.
     """
-    return dmp.DMPConfig(N_DIMS, n_basis=n_basis)
+    return dmp.DMPConfig(N_DIMS, n_basis=n_basis, s_min=0.05)
 
 
 def plans(task: BoxFlipTask, config: dmp.DMPConfig, params: dmp.DMPParams) -> jax.Array:
@@ -526,39 +530,50 @@ def min_jerk_keyframes(keys: np.ndarray, n_steps: int, dt: float) -> np.ndarray:
 
 
 def demonstration(
-    task: BoxFlipTask, *, height=0.042, push=0.003, follow=1.2, push_end=0.008, pivot_y=0.06
+    task: BoxFlipTask,
+    *,
+    height: float = 0.03,
+    depth: float = 0.004,
+    lift: float = 0.002,
+    follow: float = 1.25,
+    withdraw: float = 0.05,
 ) -> np.ndarray:
-    """A hand-designed flip [T, 12] (both chopsticks alike; it rarely works under randomisation).
+    """A hand-designed flip [T, 12] (both chopsticks alike; it succeeds in some of the
+    randomised trials, like the thesis's replayed demonstration).
 
     Key times are those of a 4 s movement, scaled to ``task.duration``. Both tips approach the
-    box's near face (y = -0.06) horizontally (0.7 s), touch it at ``height`` (1.1 s), then, from
-    1.3 s to 3.0 s, sweep smoothly (minimum jerk) along the arc of the contact point about the
-    pivot (the far bottom edge at y = ``pivot_y``) while the box would rotate by ``follow``
-    radians, pressing ``push`` (rising to ``push_end``) metres into the face and tilting the tips
-    down by half that angle,
-    so the box tips past its balance point (67 degrees) and falls onto its far side face. Then
-    the tips withdraw 5 cm and hold. The push that tips the box is close to the one that slides
-    it, and the 10 N grip lets the chopsticks slip, so this is marginal.
+    box's near face (y = -0.06) low (0.8 s), touch it at ``height`` (1.2 s), then, from 1.3 s to
+    3.0 s, sweep smoothly (minimum jerk) along the arc of that face point about the pivot (the
+    far bottom edge, y = +0.06) while the box would rotate by ``follow`` radians, the target
+    offset ``depth`` into the face and ``lift`` up along it (so the servo force points into the
+    friction cone, up the face: the normal force tips the box with lever ``height``, the
+    friction with lever 0.12 m, the box width), tilting the tips down by half the angle. Past
+    the balance point (67 degrees) the box falls onto its far side face by itself; the tips
+    withdraw ``withdraw`` metres and hold. Whether the box tips or slides, and whether the tips
+    keep contact, depends on the randomised friction, mass and pose.
     """
     home = home_tip_poses(task)
     y0, z0 = home[1], home[2]
     k = task.duration / 4.0  # key times below are for the 4 s of the thesis's demonstration
-    pivot = np.array([pivot_y, 0.0])
-    rel = np.array([-0.06 - 0.0045, height]) - pivot  # tip just off the face (4 mm sphere)
-    t0, t1 = 1.3 * k, 3.0 * k
+    pivot = np.array([0.06, 0.0])
+    rel = np.array([-0.12, height])  # face point, relative to the pivot
+    t_touch, t0, t1 = 1.2 * k, 1.3 * k, 3.0 * k
 
     def arc(u):
-        """Tip (y, z, roll) at progress u in [0, 1] of the follow phase (u = 0: pushed in)."""
-        th, depth = follow * u, push + (push_end - push) * u
+        """Tip (y, z, roll) targets at progress u [n] in [0, 1] of the follow phase."""
+        th = follow * u
         c, s = np.cos(th), np.sin(th)
         rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # (-1, 0) -> (-c, s)
-        p = pivot + rot @ rel + depth[..., None] * (rot @ np.array([1.0, 0.0]))
+        # The push builds up over the first 5 % of the sweep (no step in the servo force).
+        off = rel + np.array([depth, lift]) * np.clip(20.0 * u, 0.0, 1.0)[..., None]
+        p = pivot + np.einsum("...ij,...j->...i", rot, off)
         return np.concatenate([p, -0.5 * th[..., None]], -1)
 
     start, end = arc(np.zeros(1))[0], arc(np.ones(1))[0]
-    keys = [(0.0, y0, z0, 0.0), (0.7 * k, -0.08, height + 0.01, 0.0)]
-    keys += [(1.1 * k, rel[0] + pivot[0], height, 0.0), (t0, *start), (t1, *end)]
-    keys += [(3.5 * k, end[0] - 0.05, end[1], end[2]), (task.duration, end[0] - 0.05, *end[1:])]
+    away = (end[0] - withdraw, end[1] + 0.02, end[2])
+    keys = [(0.0, y0, z0, 0.0), (0.8 * k, -0.10, height + 0.005, 0.0)]
+    keys += [(t_touch, -0.062, height, 0.0), (t0, *start), (t1, *end)]
+    keys += [(t1 + 0.5 * k, *away), (task.duration, *away)]
     yzr = min_jerk_keyframes(np.array(keys), task.n_steps, task.dt)
     # One smooth minimum-jerk sweep along the arc (not a stop-and-go through keyframes).
     t = np.arange(task.n_steps) * task.dt
@@ -567,9 +582,7 @@ def demonstration(
     yzr[during] = arc(10 * u**3 - 15 * u**4 + 6 * u**5)
     poses = np.tile(home, (task.n_steps, 1))
     for c in range(2):
-        poses[:, 6 * c + 1] = yzr[:, 0]
-        poses[:, 6 * c + 2] = yzr[:, 1]
-        poses[:, 6 * c + 3] = yzr[:, 2]
+        poses[:, 6 * c + 1 : 6 * c + 4] = yzr
     return poses
 
 

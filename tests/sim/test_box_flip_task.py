@@ -164,3 +164,25 @@ def test_pi2_step_is_one_finite_reproducible_update(task):
     with pytest.raises(ValueError, match="n_steps"):
         bad = pi2.PI2Config(cfg, task.n_steps + 1, task.dt, noise_std=config.noise_std)
         bf.make_pi2_step(task, bad, model)
+
+
+def test_demonstration_sweeps_the_face_point_about_the_far_edge(task):
+    """During the sweep (1.3-3.0 s of 4 s) each tip target stays at the pushed-in face point,
+    rotated about the far bottom edge: its distance to the pivot is |rel + (depth, lift)| and
+    its angle grows monotonically to ``follow`` (closed-form check, float64 NumPy)."""
+    task, mj_model, _ = task
+    long = bf.make_task(task.spec, mj_model, duration=4.0, n_substeps=2)
+    height, depth, lift, follow = 0.03, 0.004, 0.002, 1.25
+    poses = bf.demonstration(long, height=height, depth=depth, lift=lift, follow=follow)
+    t = np.arange(long.n_steps) * long.dt
+    sweep = (t > 1.7) & (t < 3.0)  # the push has built up (minimum-jerk progress > 0.05)
+    pivot = np.array([0.06, 0.0])
+    for c in range(2):
+        yz = poses[sweep, 6 * c + 1 : 6 * c + 3] - pivot
+        want = np.hypot(-0.12 + depth, height + lift)
+        np.testing.assert_allclose(np.hypot(yz[:, 0], yz[:, 1]), want, atol=1e-9)
+        ang = np.arctan2(yz[:, 1], -yz[:, 0]) - np.arctan2(height + lift, 0.12 - depth)
+        assert np.all(np.diff(ang) >= -1e-12) and 0 < ang[-1] <= follow
+        np.testing.assert_allclose(poses[sweep, 6 * c + 3], -0.5 * ang, atol=1e-9)
+    # Both chopsticks alike, 10 cm apart in x.
+    np.testing.assert_allclose(poses[:, :6], poses[:, 6:] - np.r_[0.1, 0, 0, 0, 0, 0], atol=1e-12)
