@@ -185,14 +185,15 @@ def rotation_angle(q1: jax.Array, q2: jax.Array) -> jax.Array:
 
 
 def quat_to_matrix(q: jax.Array) -> jax.Array:
-    """Rotation matrix [3, 3] of a unit quaternion [4]."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
+    """Rotation matrix [..., 3, 3] of unit quaternions [..., 4]."""
+    w, x, y, z = jnp.moveaxis(q, -1, 0)
     return jnp.stack(
         [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-        ]
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
@@ -74,6 +75,14 @@ class PI2Config:
             )
         if not (np.isfinite(self.sensitivity) and self.sensitivity > 0):
             raise ValueError(f"sensitivity must be positive, got {self.sensitivity!r}")
+
+    def check_horizon(self, n_steps: int, dt: float) -> None:
+        """Raise ``ValueError`` unless this config's ``n_steps``/``dt`` are a task's (its g_t)."""
+        if self.n_steps != n_steps or not math.isclose(self.dt, dt):
+            raise ValueError(
+                f"config (n_steps={self.n_steps}, dt={self.dt}) must match the task "
+                f"(n_steps={n_steps}, dt={dt})"
+            )
 
 
 class PI2State(NamedTuple):

@@ -496,11 +496,7 @@ def make_pi2_step(
     """
     if config.dmp.n_dims != N_DIMS:
         raise ValueError(f"config.dmp must be 12-D, got {config.dmp.n_dims}")
-    if config.n_steps != task.n_steps or not math.isclose(config.dt, task.dt):
-        raise ValueError(
-            f"config (n_steps={config.n_steps}, dt={config.dt}) must match the task "
-            f"(n_steps={task.n_steps}, dt={task.dt})"
-        )
+    config.check_horizon(task.n_steps, task.dt)
 
     @jax.jit
     def step(state: pi2.PI2State, key: jax.Array):

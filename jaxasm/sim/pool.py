@@ -657,11 +657,7 @@ def make_pi2_update(
     """
     if config.dmp != task.dmp:
         raise ValueError("config.dmp must be task.dmp (the 5-D stroke DMP)")
-    if config.n_steps != task.n_steps or not np.isclose(config.dt, task.dt):
-        raise ValueError(
-            f"config (n_steps={config.n_steps}, dt={config.dt}) must match the task "
-            f"(n_steps={task.n_steps}, dt={task.dt})"
-        )
+    config.check_horizon(task.n_steps, task.dt)
 
     @jax.jit
     def update(pi2_state: pi2.PI2State, key: jax.Array):

@@ -8,38 +8,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxasm.dmp.quaternion import goal_error, quat_conjugate, quat_multiply, quat_to_matrix
 
-def quat_mul(a, b):
-    """Hamilton product ``a (x) b`` of [..., 4] quaternions."""
-    aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
-    bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
-    return jnp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def quat_conj(q):
-    """Conjugate (inverse of a unit quaternion), [..., 4]."""
-    return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
-
-
-def quat_to_mat(q):
-    """Rotation matrix [..., 3, 3] of unit quaternions [..., 4]."""
-    w, x, y, z = jnp.moveaxis(q, -1, 0)
-    return jnp.stack(
-        [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
+# The quaternion algebra is the DMP package's (one implementation, tested there).
+quat_mul = quat_multiply
+quat_conj = quat_conjugate
+quat_to_mat = quat_to_matrix
 
 
 def mat_to_quat(r):
@@ -99,9 +73,7 @@ def orientation_error(q_des, q):
         q_des: [4] desired unit quaternion.
         q: [4] current unit quaternion.
     """
-    err = quat_mul(q_des, quat_conj(q))
-    err = jnp.where(err[..., :1] < 0, -err, err)
-    return 2.0 * err[..., 1:]
+    return 2.0 * goal_error(q_des, q)
 
 
 def rotate(q, v):

@@ -63,6 +63,11 @@ def test_multiply_matches_rotation_matrix_composition():
     ab = np.asarray(quat_multiply(jnp.asarray(a), jnp.asarray(b)))
     np.testing.assert_allclose(_np_matrix(ab), _np_matrix(a) @ _np_matrix(b), atol=1e-6)
     np.testing.assert_allclose(quat_to_matrix(jnp.asarray(a)), _np_matrix(a), atol=1e-6)
+    batch = np.stack([a, b, ab])[None]  # [1, 3, 4]: leading axes are batch axes
+    mats = np.asarray(quat_to_matrix(jnp.asarray(batch)))
+    assert mats.shape == (1, 3, 3, 3)
+    for i, q in enumerate(batch[0]):
+        np.testing.assert_allclose(mats[0, i], _np_matrix(q), atol=1e-6)
 
 
 def test_orientation_error_eq_5_1_and_its_world_frame_form():

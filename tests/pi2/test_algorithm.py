@@ -200,3 +200,12 @@ def test_bad_shapes_are_rejected():
         pi2.update(cfg, state, jnp.zeros((K, D, B)), jnp.zeros((K, T + 1)))
     with pytest.raises(ValueError, match=r"eps must have shape"):
         pi2.update(cfg, state, jnp.zeros((K, D, B + 1)), jnp.zeros((K, T)))
+
+
+def test_horizon_of_another_task_is_rejected():
+    cfg = _config()
+    cfg.check_horizon(T, DT)  # the same g_t: accepted
+    with pytest.raises(ValueError, match="must match the task"):
+        cfg.check_horizon(T + 1, DT)
+    with pytest.raises(ValueError, match="must match the task"):
+        cfg.check_horizon(T, DT * 1.01)
