@@ -25,22 +25,13 @@ import time  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from mujoco import mjx  # noqa: E402
 
 from benchmarks._timing import machine_info, time_call, write_json  # noqa: E402
+from benchmarks.sim_throughput import data_bytes_per_env, log  # noqa: E402
 from jaxasm import dmp, pi2  # noqa: E402
 
 DEFAULT_JSON = "benchmarks/results/pi2_tasks.json"
 CPU_BANDWIDTH = 1.0e10  # bytes/s, a rough figure for this VM (the CPU floor is indicative only)
-
-
-def log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def _data_bytes(mj_model) -> int:
-    data = mjx.make_data(mj_model)
-    return sum(x.nbytes for x in jax.tree.leaves(data) if hasattr(x, "nbytes"))
 
 
 def pool_update(k: int):
@@ -90,7 +81,7 @@ def bench(task: str, k: int, bandwidth: float, repeats: int = 3) -> dict:
     jax.block_until_ready(new_state)
     seconds = time_call(lambda: compiled(new_state, key)[0], repeats=repeats, warmup=0)
     env_steps = (k + (task == "pool")) * physics_steps
-    floor = env_steps * 2 * _data_bytes(mj_model) / bandwidth
+    floor = env_steps * 2 * data_bytes_per_env(mj_model) / bandwidth
     return {
         "what": f"PI2 {task} full update (MJX rollouts incl.)",
         "batch": k,

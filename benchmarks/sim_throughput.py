@@ -211,7 +211,7 @@ def flag_check(scene: str, batches: list[int], timeout: float) -> dict:
     return out
 
 
-def _data_bytes_per_env(mj_model) -> int:
+def data_bytes_per_env(mj_model) -> int:
     """Bytes of one environment's ``mjx.Data`` (every leaf), the state a step reads and writes."""
     data = mjx.make_data(mj_model)
     return sum(x.nbytes for x in jax.tree.leaves(data) if hasattr(x, "nbytes"))
@@ -228,7 +228,7 @@ def gpu_rows(bandwidth: float, scenes=("pool", "box"), batches=(1024, 4096, 1638
     rows = []
     for scene in scenes:
         spec, mj_model = sim.load_scene(scene)
-        per_env = _data_bytes_per_env(mj_model)
+        per_env = data_bytes_per_env(mj_model)
         for batch in batches:
             log(f"gpu: MJX {scene} batch {batch}")
             r = bench_mjx(spec, mj_model, batch, repeats=3, steps=20)
