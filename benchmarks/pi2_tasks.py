@@ -5,7 +5,8 @@ Run as ``python -m benchmarks.pi2_tasks [--k K ...]`` (CPU, small K) or through
 program: Step 1 sampling, K (+1 noiseless) MJX rollouts of the whole episode, the task costs and
 Steps 2-5 (``jaxasm.sim.pool.make_pi2_update``, ``jaxasm.sim.box_flip.make_pi2_step``). The
 settings are the experiments' full ones (``experiments.pi2_pool.Settings``,
-``experiments._box_flip.FULL``): pool 600 control steps of 4 ms, box 4 s at 4 ms.
+``experiments._box_flip.FULL``): pool 600 control steps of 4 ms (one physics step each), box
+4 s at 4 ms.
 
 Floor: every physics step reads and writes one ``mjx.Data`` per environment once, over the
 measured memory bandwidth (the contact solver's work comes on top; the ratio shows how much).
@@ -42,7 +43,11 @@ def pool_update(k: int):
     st = dataclasses.replace(Settings(), n_rollouts=k)
     n_steps = int(round(st.horizon / (st.n_substeps * st.timestep)))
     task, mj_model, model, geom = pool.load_pool(
-        n_steps=n_steps, n_substeps=st.n_substeps, n_basis=st.n_basis, timestep=st.timestep
+        n_steps=n_steps,
+        n_substeps=st.n_substeps,
+        n_basis=st.n_basis,
+        timestep=st.timestep,
+        arm_torque_scale=st.arm_torque_scale,
     )
     demo = pool.stroke_demonstration(
         int(round(st.stroke_duration / task.dt)) + 1, follow_through=st.follow_through

@@ -30,14 +30,25 @@ Metrics (noiseless rollouts of the initial and the learned policy):
     crossed the line over the whole run: with none, Eq. 4.5 is flat and PI² cannot learn), and
     the learning curve.
 
-What quick mode shows (2-core CPU, 16 rollouts x 12 updates, 4 ms physics / 8 ms control, seed
-0): a ball needs about 1.1 m/s at launch to reach the line (a clean hit by a cue driven at constant
-speed, MuJoCo); the initial policy pushes it about 6 cm. With the thesis's noise, a few noisy
-strokes per update reach the line from update 2 on, the noiseless cost falls from 4500 to about
-60-230 and the learned stroke crosses the line a few cm from the target. It does so WITHOUT a
-back-swing: PI² found a fast forward jab that pushes the ball while the tip runs 17 cm forward
-within 0.2 s, and the share of noisy rollouts with a back-swing fell (0.75 -> 0.2). The thesis's
-finding (a retraction first) is not reproduced here. Nor is the result robust at K = 16: with
+Arm strength decides whether a back-swing pays (``Settings.arm_torque_scale``). With the
+arm's full torque limits (60 / 60 / 40 / 40 / 10 / 10 / 5 N m) a forward jab from the demonstrated
+start, 2 cm behind the ball, already reaches launch speed, and PI² finds that jab; the thesis's
+robot instead learned to pull the cue back first. Full mode therefore halves the arm's torque
+limits, so the cue can only reach launch speed over a longer run-up. Measured on one H100
+(2,048 rollouts x 40 updates, 4 ms physics = control step, seed 0, about 150 s):
+
+    full strength  cost 4500 -> 63, ball 0.85 m/s, target error 0.4 cm, no back-swing
+                   (share of noisy rollouts with one: 0.55 -> 0.02)
+    half strength  cost 4500 -> 72, ball 0.83 m/s, target error 0.65 cm, BACK-SWING: the tip
+                   retracts 7.5 cm before the stroke (share of noisy rollouts: 0.69 -> 0.98);
+                   the noiseless policy first crosses the line after update 23
+    0.3 strength   no rollout of any update reaches the line; nothing is learned
+
+Quick mode (2-core CPU, 16 rollouts x 12 updates, 4 ms physics / 8 ms control) keeps the full
+strength: at half strength 16 rollouts rarely reach the line and 12 updates learn nothing. It
+shows the jab: the noiseless cost falls from 4500 to about 60-230 and the learned stroke crosses
+the line a few cm from the target, the tip running 17 cm forward within 0.2 s, and the share of
+noisy rollouts with a back-swing falls (0.75 -> 0.2). Nor is the result robust at K = 16: with
 seed 1 the noiseless stroke reached the line after updates 6-8 (cost 100-450), then drifted into
 a stroke WITH a back-swing (-5 to -7 cm before impact) that no longer reached it (final cost
 4500). With mostly capped costs the min-max normalised weights let one or two rollouts decide an
@@ -77,8 +88,8 @@ class Settings:
 
     n_rollouts: int = 2048
     n_updates: int = 40
-    n_substeps: int = 2  # control period n_substeps * timestep
-    timestep: float = 0.002  # s, physics step (the scene's)
+    n_substeps: int = 1  # control period n_substeps * timestep
+    timestep: float = 0.004  # s, physics step (quick mode's, stable with the cue weld at 10)
     horizon: float = 2.4  # s: the 1 s stroke and the ball's way to the scan line
     stroke_duration: float = 1.0  # s (thesis: 1 s demonstration)
     follow_through: float = 0.08  # m the demonstrated tip moves (2 cm to the ball, 6 cm on)
@@ -86,6 +97,9 @@ class Settings:
     noise_std: tuple = pool.THESIS_NOISE_STD  # sqrt of the thesis's variances, task units
     noise_decay: float = 0.97
     sensitivity: float = 10.0
+    # Half the arm's torque limits: the full-strength arm reaches launch speed within the 2 cm
+    # between tip and ball, so nothing asks for a back-swing (see the module docstring).
+    arm_torque_scale: float = 0.5
     fast_compile: bool = False
 
 
@@ -96,6 +110,7 @@ QUICK = Settings(
     timestep=0.004,
     horizon=2.2,
     noise_decay=0.97,
+    arm_torque_scale=1.0,  # at half strength 16 rollouts x 12 updates never reach the line
     fast_compile=True,
 )
 
@@ -124,11 +139,19 @@ def summary(out) -> dict:
 
 def main(argv=None):
     args = parse_args("pi2_pool", __doc__.splitlines()[0], argv)
-    st = QUICK if args.quick else Settings()
+    return run(args, QUICK if args.quick else Settings())
+
+
+def run(args, st: Settings) -> dict:
+    """Learn the stroke with settings ``st``; writes metrics and figures to ``args.dir``."""
     t_start = time.perf_counter()
     n_steps = int(round(st.horizon / (st.n_substeps * st.timestep)))
     task, _, model, geom = pool.load_pool(
-        n_steps=n_steps, n_substeps=st.n_substeps, n_basis=st.n_basis, timestep=st.timestep
+        n_steps=n_steps,
+        n_substeps=st.n_substeps,
+        n_basis=st.n_basis,
+        timestep=st.timestep,
+        arm_torque_scale=st.arm_torque_scale,
     )
     dt = task.dt
     demo = pool.stroke_demonstration(
@@ -208,6 +231,38 @@ def main(argv=None):
         control_dt=dt,
     )
 
+    metrics = {
+        "cost_initial": initial["cost"],
+        "cost_final": learned["cost"],
+        "min_tip_offset_initial": initial["min_tip_offset"],
+        "min_tip_offset_learned": learned["min_tip_offset"],
+        "ball_speed_initial": initial["ball_speed"],
+        "ball_speed_learned": learned["ball_speed"],
+        "target_error_initial": initial["target_error"],
+        "target_error_learned": learned["target_error"],
+        "n_updates": st.n_updates,
+        "rollouts_per_update": st.n_rollouts,
+        "backswing_learned": learned["backswing"],
+        # Without a single noisy rollout over the line the cost of Eq. (4.5) is flat, PI²'s
+        # update is a plain noise average, and any change of the policy is a random walk.
+        "noisy_rollouts_reached": n_reached,
+        "initial": initial,
+        "learned": learned,
+        "learning_curve": curve,
+        "reach_fraction": reach_frac,
+        "valid_fraction": valid_frac,
+        "backswing_fraction": swing_frac,
+        "best_launch_speed": best_launch,
+        "best_closest_approach": best_closest,
+        "control_dt": dt,
+        "horizon": st.horizon,
+        "noise_std": list(st.noise_std),
+        "arm_torque_scale": st.arm_torque_scale,
+        "wall_time_s": time.perf_counter() - t_start,
+        "backend": jax.default_backend(),
+    }
+    write_metrics(args.dir, metrics)
+
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     ax[0].plot(np.arange(len(curve)), curve, "b.-")
@@ -236,39 +291,7 @@ def main(argv=None):
     ax[1].legend()
     fig.suptitle("Sec. 4.3.5: pool stroke before and after PI2")
     save_figure(fig, args.dir, "tip_offset.png")
-
-    write_metrics(
-        args.dir,
-        {
-            "cost_initial": initial["cost"],
-            "cost_final": learned["cost"],
-            "min_tip_offset_initial": initial["min_tip_offset"],
-            "min_tip_offset_learned": learned["min_tip_offset"],
-            "ball_speed_initial": initial["ball_speed"],
-            "ball_speed_learned": learned["ball_speed"],
-            "target_error_initial": initial["target_error"],
-            "target_error_learned": learned["target_error"],
-            "n_updates": st.n_updates,
-            "rollouts_per_update": st.n_rollouts,
-            "backswing_learned": learned["backswing"],
-            # Without a single noisy rollout over the line the cost of Eq. (4.5) is flat, PI²'s
-            # update is a plain noise average, and any change of the policy is a random walk.
-            "noisy_rollouts_reached": n_reached,
-            "initial": initial,
-            "learned": learned,
-            "learning_curve": curve,
-            "reach_fraction": reach_frac,
-            "valid_fraction": valid_frac,
-            "backswing_fraction": swing_frac,
-            "best_launch_speed": best_launch,
-            "best_closest_approach": best_closest,
-            "control_dt": dt,
-            "horizon": st.horizon,
-            "noise_std": list(st.noise_std),
-            "wall_time_s": time.perf_counter() - t_start,
-            "backend": jax.default_backend(),
-        },
-    )
+    return metrics
 
 
 if __name__ == "__main__":

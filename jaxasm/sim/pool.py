@@ -198,6 +198,7 @@ def load_pool(
     posture_joint: int = 2,
     timestep: float | None = None,
     weld_torquescale: float | None = WELD_TORQUESCALE,
+    arm_torque_scale: float = 1.0,
 ):
     """Load the pool scene and resolve the task: ``(task, mj_model, model, geometry)``.
 
@@ -213,6 +214,9 @@ def load_pool(
             in a 1 s forward stroke the cue tip sagged 3 cm (2 ms step) to 11 cm (4 ms step) off
             the cue line relative to the hand, and passed under the ball; with 10 it stays
             within 5 mm at either step (MuJoCo, same controller).
+        arm_torque_scale: factor on the torque limits (``ctrlrange``) of the seven arm motors,
+            e.g. below 1 for an arm that cannot accelerate the cue to launch speed within the
+            2 cm between tip and ball.
 
     Returns:
         ``PoolTask`` (static), the ``MjModel``, its ``mjx.Model`` and the ``PoolGeometry``.
@@ -227,6 +231,9 @@ def load_pool(
         if not (np.isfinite(weld_torquescale) and weld_torquescale > 0):
             raise ValueError(f"weld_torquescale must be positive, got {weld_torquescale!r}")
         mj_model.eq_data[mj_model.equality("cue_grip").id, 10] = weld_torquescale
+    if not (np.isfinite(arm_torque_scale) and arm_torque_scale > 0):
+        raise ValueError(f"arm_torque_scale must be positive, got {arm_torque_scale!r}")
+    mj_model.actuator_ctrlrange[list(spec.arm_act)] *= arm_torque_scale
     tip_site = int(mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "cue_tip"))
     task = PoolTask(
         spec=spec,

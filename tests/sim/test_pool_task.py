@@ -214,9 +214,25 @@ def test_task_rejects_bad_input(task_geom):
         pool.load_pool(n_steps=0)
     with pytest.raises(ValueError, match="weld_torquescale"):
         pool.load_pool(n_steps=10, weld_torquescale=0.0)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="arm_torque_scale"):
+            pool.load_pool(n_steps=10, arm_torque_scale=bad)
     params = dmp.DMPParams(jnp.zeros((5, 10)), jnp.zeros(5), jnp.zeros(5), jnp.asarray(1.0))
     with pytest.raises(ValueError, match="weights"):
         pool.rollout_costs(task, model, geom, None, params, jnp.zeros((2, 4, 10)))
+
+
+def test_arm_torque_scale_limits_the_applied_arm_torques(task_geom):
+    _, full, _, _ = task_geom
+    weak_task, weak, _, _ = pool.load_pool(n_steps=10, arm_torque_scale=0.5)
+    arm = list(weak_task.spec.arm_act)
+    hand = [i for i in range(weak.nu) if i not in arm]
+    np.testing.assert_allclose(weak.actuator_ctrlrange[arm], 0.5 * full.actuator_ctrlrange[arm])
+    np.testing.assert_array_equal(weak.actuator_ctrlrange[hand], full.actuator_ctrlrange[hand])
+    data = mujoco.MjData(weak)
+    data.ctrl[:] = 1e3  # far beyond every limit: MuJoCo clamps each motor to its range
+    mujoco.mj_forward(weak, data)
+    np.testing.assert_allclose(data.actuator_force[arm], 0.5 * full.actuator_ctrlrange[arm, 1])
 
 
 def test_mjx_stroke_moves_ball_and_nan_is_flagged(task_geom):
