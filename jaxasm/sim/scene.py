@@ -12,6 +12,7 @@ Scenes (``SCENES``), thesis sections in brackets:
     ``box``         two task-frame chopstick grippers and a box to flip (4.3.6)
     ``head``        arm + hand and a two pan/tilt-unit head with cameras and a spring (6.2)
     ``pour``        arm + hand, a bottle, a cup and an obstacle marker (4.2, Figs. 4.4-4.6)
+    ``cap``         arm + hand, a fixed bottle whose cap comes off after enough turning (5.5.4)
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ SCENES: dict[str, SceneInfo] = {
     "head": SceneInfo("head_scene.xml", ()),
     # Grasp-pour-place demonstration of Sec. 4.2 (experiments/pour_sequence.py).
     "pour": SceneInfo("pour_scene.xml", ("bottle",)),
+    # Cap on a hinge + slide of a fixed bottle (experiments/manipulation_graph.py); no free body.
+    "cap": SceneInfo("cap_scene.xml", ()),
 }
 
 
