@@ -27,6 +27,7 @@ CPU_BENCHMARKS = (
     "sim_throughput",
     "gp_fit",
     "pi2_tasks",
+    "grasp_grid",
 )
 RENDERED = (*CPU_BENCHMARKS, "gpu", "sim_throughput_gpu", "sim_throughput_gpu_h200")  # lent GPUs
 START, END = "<!-- generated:start -->", "<!-- generated:end -->"

@@ -31,7 +31,7 @@ from jaxasm import dmp
 N_DIMS, N_BASIS, N_STEPS = 7, 25, 500
 DT = 1.0 / (N_STEPS - 1)
 DEFAULT_JSON = "benchmarks/results/gpu.json"
-SECTIONS = ("dmp", "pi2", "sim", "pi2_tasks", "gp")
+SECTIONS = ("dmp", "pi2", "sim", "pi2_tasks", "gp", "grasp")
 # Ceilings used for the floors; measure_ceilings() replaces them with numbers read on the device.
 BANDWIDTH = 3.0e12  # bytes/s (H100 SXM device-to-device copy, read + write)
 FP32_RATE = 5.0e13  # flop/s (H100 float32, non-tensor-core)
@@ -158,6 +158,7 @@ def main(argv=None) -> int:
         "sim": lambda: optional_rows("benchmarks.sim_throughput", "gpu_rows", bandwidth),
         "pi2_tasks": lambda: optional_rows("benchmarks.pi2_tasks", "gpu_rows", bandwidth),
         "gp": lambda: optional_rows("benchmarks.gp_fit", "gpu_rows"),
+        "grasp": lambda: optional_rows("benchmarks.grasp_grid", "gpu_rows", bandwidth),
     }
     for name in SECTIONS:
         if name in args.only:

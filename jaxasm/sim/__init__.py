@@ -14,7 +14,9 @@ JAX initialises. This package imports its submodules lazily, so ``import jaxasm.
 Modules: ``scene`` (SceneSpec, load_scene), ``env`` (reset/step/randomize, divergence),
 ``sensors`` (read-out and frames), ``control`` (Eq. 5.6-5.10), ``rollout`` (DMP policy rollouts),
 ``spatial`` (quaternions), ``pool`` (the pool-stroke task of Sec. 4.3.5),
-``box_flip`` (the chopstick box flip of Sec. 4.3.6), ``xla_flags``.
+``box_flip`` (the chopstick box flip of Sec. 4.3.6), ``grasp`` (force-adaptive grasping under
+pose uncertainty, Sec. 5.3.5-5.3.6), ``drill`` (online skill sequencing on the drill,
+Sec. 5.4.4-5.4.5), ``xla_flags``.
 """
 
 import importlib

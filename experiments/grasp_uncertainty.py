@@ -1,0 +1,205 @@
+"""Force-adaptive grasping of a misplaced flashlight in MJX (thesis Sec. 5.3.5-5.3.6, Fig. 5.6).
+
+The procedure of Fig. 5.5 with ``jaxasm.sim.grasp`` in ``models/flashlight_scene.xml``:
+
+1. learn one grasp skill (position DMP + quaternion DMP of the hand, finger-closing DMP) from a
+   synthetic minimum-jerk demonstration from the side pre-grasp to the nominal flashlight;
+2. execute it open loop (zeta = 0) in the nominal scene and record the wrist force/torque and
+   knuckle torques as the expected sensor trajectory (Sec. 5.3.5);
+3. misplace the flashlight on the grid of Fig. 5.6 (8 x 6 points, 4 cm apart: 28 cm along the
+   approach direction, world x, by 20 cm across it, world y; the nominal pose is grid point
+   (3, 2), the point next to the grid's centre, so the nominal grasp is one of the cells) and
+   grasp in three modes: (a) open loop, (b) force control without DMP adaptation (Eq. 5.8-5.10),
+   (c) force control with the DMP adapted by Eq. (5.4)-(5.5). All 48 cells x 3 modes are ONE
+   batched, jitted MJX program (vmap over cells and modes).
+
+Success (``jaxasm.sim.grasp.grasp_success``): after closing the fingers the hand lifts (goal
+raised by 6 cm); the grasp succeeds if the flashlight rose by at least 3 cm and stands upright
+(axis tilt below 20 degrees) at the end, without divergence. Knocked over = failure.
+
+Metrics (``metrics.json``): ``area_open_loop_cm2``, ``area_force_control_cm2``,
+``area_adaptive_cm2`` (successful cells x 16 cm^2), ``max_offset_adaptive_cm`` (distance of the
+farthest adaptive success from the nominal pose), ``n_cells`` (48), plus per-mode success maps
+(``success_maps[mode][i][j]``, i along world x, j along world y), lifts, final tilts, the
+offsets, compile and run times. Quick mode: 0.8 s approach, 0.4 s closing, 0.4 s lift; full mode:
+1.0 s / 0.5 s / 0.6 s. Both at the scene's 2 ms physics step, control every 4 ms.
+
+What quick mode shows (2-core CPU, seed 0): the thesis result is NOT reproduced. Adaptation (c)
+grasps 5 of 48 cells (80 cm^2, farthest 12 cm from nominal, a palm-first contact 12 cm short of
+the nominal pose), open loop (a) and force control (b) 4 each (64 cm^2, farthest 8 cm); the
+thesis's adaptive grasp succeeded up to 23 cm away. Every success lies on the nominal line:
+sideways offsets fail in all modes. The hand opens only about 6 cm around the 5 cm flashlight
+(the fingers cannot open past straight), so at 4 cm sideways a fingertip meets the flashlight
+head-on and produces no sideways force to centre the hand on; from 8 cm the fingers miss or the
+palm pushes it away. Cells 8 cm or more beyond the nominal pose are out of the skill's reach in
+every mode. A wider-opening hand model is the next thing to try. The gains (Sec. 5.3.3 allows
+them to vary) and the inertial compensation are described in ``jaxasm.sim.grasp``.
+"""
+
+from __future__ import annotations
+
+from jaxasm.sim.xla_flags import enable_mjx_cpu_flags
+
+enable_mjx_cpu_flags()  # before JAX creates its CPU backend (this experiment runs MJX)
+
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from jaxasm import sim  # noqa: E402
+from jaxasm.sim import grasp  # noqa: E402
+
+QUICK = grasp.GraspTask(t_approach=0.8, t_close=0.4, t_lift=0.4)
+FULL = grasp.GraspTask()
+
+
+def compile_batch(spec, task, model, data, skill, gains, offsets, flags, options=None):
+    """(compiled ``grasp_batch``, compile seconds) for these shapes (XLA ``options``)."""
+
+    def fn(model, data, skill, gains, offsets, flags):
+        return grasp.grasp_batch(spec, task, model, data, skill, gains, offsets, flags)
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(model, data, skill, gains, offsets, flags).compile(options)
+    return compiled, time.perf_counter() - t0
+
+
+def plot(task, maps, standing, result, path_dir):
+    plt = pyplot()
+    nx, ny = task.grid_shape
+    off = task.grid_offsets().reshape(nx, ny, 2) * 100.0
+    fig, axes = plt.subplots(1, 4, figsize=(17, 5.2))
+    titles = ["(a) open loop", "(b) force control", "(c) force control + DMP adaptation"]
+    for m, ax in enumerate(axes[:3]):
+        ok, up = maps[m], standing[m] & ~maps[m]
+        down = ~ok & ~up
+        ax.scatter(off[..., 1][ok], off[..., 0][ok], c="g", marker="o", s=60, label="success")
+        ax.scatter(
+            off[..., 1][up],
+            off[..., 0][up],
+            facecolors="none",
+            edgecolors="orange",
+            s=50,
+            label="not grasped, standing",
+        )
+        ax.scatter(
+            off[..., 1][down], off[..., 0][down], c="r", marker="x", s=50, label="knocked over"
+        )
+        ax.scatter([0], [0], facecolors="none", edgecolors="k", s=220, label="nominal")
+        area = grasp.region_area_cm2(task, ok)
+        ax.set(
+            title=f"{titles[m]}\n{int(ok.sum())} / {ok.size} cells, {area:.0f} cm$^2$",
+            xlabel="flashlight offset y [cm]",
+            ylabel="offset x (approach direction) [cm]",
+            aspect="equal",
+        )
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower left")
+    # Top view of the hand paths: open-loop plan vs. the adapted plans after contact.
+    ax = axes[3]
+    n_cells = nx * ny
+    ee = result.ee_pos
+    for c in range(n_cells):
+        ax.plot(ee[c, :, 1] * 100, ee[c, :, 0] * 100, "k-", lw=0.6, alpha=0.4)
+        ax.plot(ee[2 * n_cells + c, :, 1] * 100, ee[2 * n_cells + c, :, 0] * 100, "g--", lw=0.6)
+    ax.plot([], [], "k-", label="open loop (a)")
+    ax.plot([], [], "g--", label="adapted (c)")
+    ax.set(title="grasp-site paths (top view)", xlabel="y [cm]", ylabel="x [cm]", aspect="equal")
+    ax.legend(fontsize=7)
+    fig.suptitle("Sec. 5.3.6 / Fig. 5.6: grasping a misplaced flashlight (MJX)", y=1.04)
+    save_figure(fig, path_dir, "grasp_uncertainty.png")
+
+
+def main(argv=None):
+    args = parse_args("grasp_uncertainty", __doc__.splitlines()[0], argv)
+    task = QUICK if args.quick else FULL
+    spec, mj_model = sim.load_scene("flashlight")
+    model = sim.put_model(mj_model)
+    data = grasp.home_data(spec, mj_model)
+    gains = grasp.default_gains()
+    skill = grasp.learn_grasp(task, spec, data)
+    log(f"learned the grasp skill ({task.n_steps(spec)} control steps of {task.dt(spec)} s)")
+
+    # One compiled program serves both steps: the grid shapes, called first with every row at
+    # the nominal pose in open loop (step 2 of Fig. 5.5 records F_des from row 0; compiling a
+    # separate batch-1 program took longer than this extra run), then with the grid.
+    offsets, flags = grasp.grid_inputs(task)
+    grid_fn, t_compile = compile_batch(spec, task, model, data, skill, gains, offsets, flags)
+    log(f"compiled the grid program ({offsets.shape[0]} rollouts) in {t_compile:.0f} s")
+    open_flags = jax.tree.map(jnp.zeros_like, flags)
+    t0 = time.perf_counter()
+    nominal = grid_fn(model, data, skill, gains, jnp.zeros_like(offsets), open_flags)
+    nominal = jax.device_get(jax.tree.map(lambda a: a[:1], nominal))
+    t_nom = time.perf_counter() - t0
+    nom_ok, nom_lift, nom_tilt = grasp.grasp_success(task, nominal)
+    log(
+        f"nominal open-loop grasp: success {bool(nom_ok[0])}, lift {nom_lift[0] * 100:.1f} cm, "
+        f"tilt {np.rad2deg(nom_tilt[0]):.1f} deg (run {t_nom:.0f} s)"
+    )
+    wrench, torque = grasp.expected_from(jax.tree.map(lambda a: a[0], nominal))
+    skill = skill._replace(
+        expected_wrench=jnp.asarray(wrench), expected_finger_torque=jnp.asarray(torque)
+    )
+
+    # Step 3: every grid cell x every mode as one batched program.
+    t0 = time.perf_counter()
+    result = jax.block_until_ready(grid_fn(model, data, skill, gains, offsets, flags))
+    t_run = time.perf_counter() - t0
+    result = jax.device_get(result)
+    log(f"ran the grid in {t_run:.0f} s")
+    success, lift, final_tilt = grasp.grasp_success(task, result)
+    maps = grasp.success_maps(task, success)
+    areas = {m: grasp.region_area_cm2(task, maps[k]) for k, m in enumerate(grasp.MODES)}
+    for k, m in enumerate(grasp.MODES):
+        log(f"  {m}: {int(maps[k].sum())} cells, {areas[m]:.0f} cm^2")
+        for i in range(task.grid_shape[0]):
+            log("    " + "".join("#" if v else "." for v in maps[k, i]))
+    nx, ny = task.grid_shape
+    max_zeta = np.abs(result.zeta).max(axis=1).reshape(3, nx, ny, 6)
+    standing = (final_tilt < task.max_tilt).reshape(3, nx, ny)
+    plot(task, maps, standing, result, args.dir)
+    write_metrics(
+        args.dir,
+        {
+            "area_open_loop_cm2": areas["open_loop"],
+            "area_force_control_cm2": areas["force_control"],
+            "area_adaptive_cm2": areas["adaptive"],
+            "max_offset_adaptive_cm": grasp.max_offset_cm(task, maps[2]),
+            "max_offset_open_loop_cm": grasp.max_offset_cm(task, maps[0]),
+            "max_offset_force_control_cm": grasp.max_offset_cm(task, maps[1]),
+            "n_cells": int(nx * ny),
+            "modes": list(grasp.MODES),
+            "success_maps": {m: maps[k].tolist() for k, m in enumerate(grasp.MODES)},
+            "lift_m": {m: lift.reshape(3, nx, ny)[k].tolist() for k, m in enumerate(grasp.MODES)},
+            "final_tilt_rad": {
+                m: final_tilt.reshape(3, nx, ny)[k].tolist() for k, m in enumerate(grasp.MODES)
+            },
+            "offsets_m": task.grid_offsets().reshape(nx, ny, 2).tolist(),
+            "nominal_index": list(task.nominal_index),
+            "nominal_success": bool(nom_ok[0]),
+            "nominal_lift_m": float(nom_lift[0]),
+            "n_diverged": int(np.sum(result.diverged)),
+            # Cells where the flashlight still stands at the end (grasped or gently left alone):
+            # the "not knocked over" count of Sec. 5.3.6.
+            "n_standing": {
+                m: int(np.sum(final_tilt.reshape(3, -1)[k] < task.max_tilt))
+                for k, m in enumerate(grasp.MODES)
+            },
+            "max_abs_zeta_adaptive": max_zeta[2].max(axis=(0, 1)).tolist(),
+            "k1": np.asarray(gains.k1).tolist(),
+            "k2": np.asarray(gains.k2).tolist(),
+            "n_steps": task.n_steps(spec),
+            "control_dt": task.dt(spec),
+            "compile_s": t_compile,
+            "grid_run_s": t_run,
+            "nominal_run_s": t_nom,
+            "quick": bool(args.quick),
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
