@@ -45,13 +45,14 @@ limits, so the cue can only reach launch speed over a longer run-up. Measured on
     0.3 strength   no rollout of any update reaches the line; nothing is learned
 
 Quick mode (2-core CPU, 16 rollouts x 12 updates, 4 ms physics / 8 ms control) keeps the full
-strength: at half strength 16 rollouts rarely reach the line and 12 updates learn nothing. It
-shows the jab: the noiseless cost falls from 4500 to about 60-230 and the learned stroke crosses
-the line a few cm from the target, the tip running 17 cm forward within 0.2 s, and the share of
-noisy rollouts with a back-swing falls (0.75 -> 0.2). Nor is the result robust at K = 16: with
-seed 1 the noiseless stroke reached the line after updates 6-8 (cost 100-450), then drifted into
-a stroke WITH a back-swing (-5 to -7 cm before impact) that no longer reached it (final cost
-4500). With mostly capped costs the min-max normalised weights let one or two rollouts decide an
+strength: at half strength (measured, seed 0) 10 of the 192 noisy rollouts reached the line, the
+noiseless stroke never did and its cost stayed at 4500. At full strength it shows the jab: the
+noiseless cost falls from 4500 to about 60-230 and the learned stroke crosses the line a few cm
+from the target, the tip running 17 cm forward within 0.2 s, and the share of noisy rollouts with a
+back-swing falls (0.75 -> 0.2). Nor is the result robust at K = 16: with seed 1 the noiseless
+stroke reached the line after updates 6-8 (cost 100-450), then drifted into a stroke WITH a back-
+swing (-5 to -7 cm before impact) that no longer reached it (final cost 4500).
+With mostly capped costs the min-max normalised weights let one or two rollouts decide an
 update. With the printed values read as standard
 deviations instead of variances, none of 192 noisy rollouts (nor 447 more around the initial
 policy) crossed the line, every rollout cost the same capped phi_T and the policy only drifted.
@@ -110,7 +111,7 @@ QUICK = Settings(
     timestep=0.004,
     horizon=2.2,
     noise_decay=0.97,
-    arm_torque_scale=1.0,  # at half strength 16 rollouts x 12 updates never reach the line
+    arm_torque_scale=1.0,  # at half strength 16 x 12 rollouts learn nothing (module docstring)
     fast_compile=True,
 )
 
