@@ -50,8 +50,8 @@ noiseless stroke never did and its cost stayed at 4500. At full strength it show
 noiseless cost falls from 4500 to about 60-230 and the learned stroke crosses the line a few cm
 from the target, the tip running 17 cm forward within 0.2 s, and the share of noisy rollouts with a
 back-swing falls (0.75 -> 0.2). Nor is the result robust at K = 16: with seed 1 the noiseless
-stroke reached the line after updates 6-8 (cost 100-450), then drifted into a stroke WITH a back-
-swing (-5 to -7 cm before impact) that no longer reached it (final cost 4500).
+stroke reached the line after updates 6-8 (cost 100-450), then drifted into a stroke WITH a
+back-swing (-5 to -7 cm before impact) that no longer reached it (final cost 4500).
 With mostly capped costs the min-max normalised weights let one or two rollouts decide an
 update. With the printed values read as standard
 deviations instead of variances, none of 192 noisy rollouts (nor 447 more around the initial
