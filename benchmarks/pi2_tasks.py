@@ -29,7 +29,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from benchmarks._timing import machine_info, time_call, write_json  # noqa: E402
 from benchmarks.sim_throughput import data_bytes_per_env, log  # noqa: E402
-from jaxasm import dmp, pi2  # noqa: E402
+from jaxasm import pi2  # noqa: E402
 
 DEFAULT_JSON = "benchmarks/results/pi2_tasks.json"
 CPU_BANDWIDTH = 1.0e10  # bytes/s, a rough figure for this VM (the CPU floor is indicative only)
@@ -37,28 +37,14 @@ CPU_BANDWIDTH = 1.0e10  # bytes/s, a rough figure for this VM (the CPU floor is 
 
 def pool_update(k: int):
     """``(compiled update, pi2 state, key, physics steps per rollout, mj_model)`` at K = k."""
-    from experiments.pi2_pool import Settings
+    from experiments.pi2_pool import Settings, problem
     from jaxasm.sim import pool
 
     st = dataclasses.replace(Settings(), n_rollouts=k)
-    n_steps = int(round(st.horizon / (st.n_substeps * st.timestep)))
-    task, mj_model, model, geom = pool.load_pool(
-        n_steps=n_steps,
-        n_substeps=st.n_substeps,
-        n_basis=st.n_basis,
-        timestep=st.timestep,
-        arm_torque_scale=st.arm_torque_scale,
-    )
-    demo = pool.stroke_demonstration(
-        int(round(st.stroke_duration / task.dt)) + 1, follow_through=st.follow_through
-    )
-    params = dmp.fit(task.dmp, jnp.asarray(demo, jnp.float32), task.dt)
-    config = pi2.PI2Config(
-        task.dmp, n_steps, task.dt, n_rollouts=k, noise_std=pool.THESIS_NOISE_STD, control_cost=0.0
-    )
+    task, mj_model, model, geom, params, config = problem(st)
     state = pi2.init(config, params)
     update = pool.make_pi2_update(task, config, model, geom)
-    return update, state, n_steps * st.n_substeps, mj_model
+    return update, state, task.n_steps * task.n_substeps, mj_model
 
 
 def box_update(k: int):

@@ -56,9 +56,7 @@ class Settings:
 
 QUICK = Settings()
 # Two MJX batch sizes (K for learning, 512 for the curve and the evaluation): two compiles.
-FULL = Settings(
-    backend="mjx", n_rollouts=2048, n_updates=20, n_curve=512, n_trials=1024, chunk=512
-)
+FULL = Settings(backend="mjx", n_rollouts=2048, n_updates=20, n_curve=512, n_trials=1024, chunk=512)
 
 
 def settings_for(quick: bool) -> Settings:

@@ -143,32 +143,39 @@ def main(argv=None):
     return run(args, QUICK if args.quick else Settings())
 
 
-def run(args, st: Settings) -> dict:
-    """Learn the stroke with settings ``st``; writes metrics and figures to ``args.dir``."""
-    t_start = time.perf_counter()
+def problem(st: Settings):
+    """The stroke task at settings ``st``: ``(task, mj_model, model, geometry, params, config)``,
+    with ``params`` the DMP fitted to the demonstration and ``config`` the ``PI2Config``."""
     n_steps = int(round(st.horizon / (st.n_substeps * st.timestep)))
-    task, _, model, geom = pool.load_pool(
+    task, mj_model, model, geom = pool.load_pool(
         n_steps=n_steps,
         n_substeps=st.n_substeps,
         n_basis=st.n_basis,
         timestep=st.timestep,
         arm_torque_scale=st.arm_torque_scale,
     )
-    dt = task.dt
     demo = pool.stroke_demonstration(
-        int(round(st.stroke_duration / dt)) + 1, follow_through=st.follow_through
+        int(round(st.stroke_duration / task.dt)) + 1, follow_through=st.follow_through
     )
-    params = dmp.fit(task.dmp, jnp.asarray(demo, jnp.float32), dt)
+    params = dmp.fit(task.dmp, jnp.asarray(demo, jnp.float32), task.dt)
     config = pi2.PI2Config(
         task.dmp,
         n_steps,
-        dt,
+        task.dt,
         n_rollouts=st.n_rollouts,
         noise_std=tuple(st.noise_std),
         noise_decay=st.noise_decay,
         control_cost=0.0,
         sensitivity=st.sensitivity,
     )
+    return task, mj_model, model, geom, params, config
+
+
+def run(args, st: Settings) -> dict:
+    """Learn the stroke with settings ``st``; writes metrics and figures to ``args.dir``."""
+    t_start = time.perf_counter()
+    task, _, model, geom, params, config = problem(st)
+    n_steps, dt = task.n_steps, task.dt
     log(
         f"pool stroke: {st.n_updates} PI2 updates x {st.n_rollouts} rollouts, {n_steps} control "
         f"steps of {dt * 1e3:.0f} ms ({jax.default_backend()})"
