@@ -24,16 +24,20 @@ farthest adaptive success from the nominal pose), ``n_cells`` (48), plus per-mod
 offsets, compile and run times. Quick mode: 0.8 s approach, 0.4 s closing, 0.4 s lift; full mode:
 1.0 s / 0.5 s / 0.6 s. Both at the scene's 2 ms physics step, control every 4 ms.
 
-What quick mode shows (2-core CPU, seed 0): the thesis result is NOT reproduced. Adaptation (c)
-grasps 5 of 48 cells (80 cm^2, farthest 12 cm from nominal, a palm-first contact 12 cm short of
-the nominal pose), open loop (a) and force control (b) 4 each (64 cm^2, farthest 8 cm); the
-thesis's adaptive grasp succeeded up to 23 cm away. Every success lies on the nominal line:
-sideways offsets fail in all modes. The hand opens only about 6 cm around the 5 cm flashlight
-(the fingers cannot open past straight), so at 4 cm sideways a fingertip meets the flashlight
-head-on and produces no sideways force to centre the hand on; from 8 cm the fingers miss or the
-palm pushes it away. Cells 8 cm or more beyond the nominal pose are out of the skill's reach in
-every mode. A wider-opening hand model is the next thing to try. The gains (Sec. 5.3.3 allows
-them to vary) and the inertial compensation are described in ``jaxasm.sim.grasp``.
+What quick mode shows (2-core CPU, seed 0): the order of Fig. 5.6, (c) > (b) > (a). Adaptation
+(c) grasps 12 of 48 cells (192 cm^2, farthest 12.6 cm from nominal), force control (b) 8
+(128 cm^2) and open loop (a) 7 (112 cm^2, farthest 8.9 cm). Adaptation wins where the flashlight
+stands closer than planned: the palm or a fingertip meets it early and the plan gives way instead
+of pushing it over: it knocks the flashlight over in 6 cells, against 16 (b) and 18 (a)
+(``n_standing``). Every success lies within 4 cm sideways, and the thesis's "up to 23 cm" is not
+reached: the farthest cell of this grid is 20 cm from nominal, and cells beyond the nominal pose
+(offset x > 0) are out of reach of the fixed-goal skill in every mode (nothing touches the
+flashlight before the fingers close, so there is nothing to adapt to). The scene's hand has its
+finger mounts at 7 cm from the palm axis (``jaxasm.sim.scene.FLASHLIGHT_FINGER_MOUNT``); with the
+shared hand file's 4 cm the straight fingers left 6 cm around the 5 cm flashlight, a fingertip met
+it head-on at 4 cm sideways, and the grid gave 5 / 4 / 4 cells ((c) / (b) / (a)). The gains
+(Sec. 5.3.3 allows them to vary) and the inertial compensation are described in
+``jaxasm.sim.grasp``.
 """
 
 from __future__ import annotations
@@ -93,10 +97,10 @@ def plot(task, maps, standing, result, path_dir):
         ax.set(
             title=f"{titles[m]}\n{int(ok.sum())} / {ok.size} cells, {area:.0f} cm$^2$",
             xlabel="flashlight offset y [cm]",
-            ylabel="offset x (approach direction) [cm]",
             aspect="equal",
         )
         ax.grid(alpha=0.3)
+    axes[0].set_ylabel("offset x (approach direction) [cm]")
     axes[0].legend(fontsize=7, loc="lower left")
     # Top view of the hand paths: open-loop plan vs. the adapted plans after contact.
     ax = axes[3]

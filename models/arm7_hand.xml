@@ -16,6 +16,11 @@
   Eq. 5.6-5.10 compute torques). Each finger's distal joint is coupled to its proximal joint
   (BH-280 style, one motor per finger), fingers 1 and 2 spread symmetrically (one motor).
 
+  Finger mounts: finger 3 at x = -0.04, the spread bases of fingers 1 and 2 at x = +0.04 (hand
+  frame), so the straight fingers leave about 6 cm between them. The flashlight scene loads the
+  hand with the mounts at +-0.07 (jaxasm.sim.SceneInfo.finger_mount); the other scenes were tuned
+  with this file's geometry.
+
   Collision classes: arm links never collide (contype = conaffinity = 0); hand geoms are capsules
   (MJX has no box-cylinder or mesh-cylinder pairs) with contype 2 / conaffinity 1, so they touch
   the table and objects (contype 1, conaffinity 3) but not each other. The proximal finger links

@@ -3,6 +3,10 @@
   cylinder on the table in front of the arm. "home" is a side pre-grasp 13 cm before the flashlight
   (palm facing +x, finger closing plane horizontal, spread 0: finger 3 opposes fingers 1 and 2).
   jaxasm.sim resets perturb the flashlight's planar position (the 4 cm grid of Fig. 5.6).
+  jaxasm.sim.load_scene("flashlight") moves the hand's finger mounts from arm7_hand.xml's 0.04 m to
+  0.07 m from the palm axis (SceneInfo.finger_mount, jaxasm.sim.scene.FLASHLIGHT_FINGER_MOUNT): the
+  knuckles then sit at the palm's rim and the straight fingers leave 12 cm around the flashlight
+  instead of 6 cm. Loading this file directly with MuJoCo gives the narrow hand.
 -->
 <mujoco model="flashlight_scene">
   <include file="arm7_hand.xml"/>

@@ -176,7 +176,9 @@ def default_gains(dtype=jnp.float32) -> GraspGains:
     1 on height and 0.5 on the orientation rows: with 8-30 on z, friction at the palm contact
     lifted the plan and the fingers closed on the flashlight's top; with 10-30 on the rotations,
     torques from fingertip contacts 20 cm ahead of the sensor swung the hand and knocked the
-    flashlight over. K2 = I. Filter 0.1 s.
+    flashlight over. K2 = I. Filter 0.1 s. These were tuned with the narrow (4 cm) finger mounts;
+    with the scene's 7 cm mounts the quick grid gave the same 12 adaptive cells at planar K1 = 15
+    and 30 and orientation K1 = 0.5 and 2.
     """
     arm = control.default_arm_gains(dtype)
     return GraspGains(

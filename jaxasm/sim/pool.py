@@ -625,6 +625,8 @@ def make_pi2_update(
     model: mjx.Model,
     geometry: PoolGeometry,
     state: SimState | None = None,
+    *,
+    mesh=None,
 ):
     """One complete, jitted PI² update of the pool stroke, MJX rollouts included (Table 4.1).
 
@@ -658,6 +660,11 @@ def make_pi2_update(
         model: ``mjx.Model``.
         geometry: ``PoolGeometry``.
         state: initial ``SimState`` (default: ``home_state``).
+        mesh: optional ``jax.sharding.Mesh`` (``pi2.rollout_mesh``) of D devices: the rollouts
+            run split over them (``pi2.sample(mesh=)`` and a sharding constraint on the MJX
+            batch). The noiseless rollout is run as D copies, so the batch K + D divides
+            evenly; the copies are identical and only the first is reported. K must be
+            divisible by D. ``None``: one batch of K + 1 with no layout constraint.
 
     Returns:
         The jitted ``update`` function.
@@ -665,24 +672,34 @@ def make_pi2_update(
     if config.dmp != task.dmp:
         raise ValueError("config.dmp must be task.dmp (the 5-D stroke DMP)")
     config.check_horizon(task.n_steps, task.dt)
+    n_devices = 1 if mesh is None else mesh.devices.size
+    if config.n_rollouts % n_devices:
+        raise ValueError(
+            f"config.n_rollouts ({config.n_rollouts}) must be divisible by the {n_devices} "
+            "devices of mesh"
+        )
 
     @jax.jit
     def update(pi2_state: pi2.PI2State, key: jax.Array):
         # The home state is computed inside the program (an eager mjx.forward is slow).
         start = home_state(task, model) if state is None else state
-        noisy, eps = pi2.sample(config, pi2_state, key)
-        weights = jnp.concatenate([pi2_state.params.weights[None], noisy.weights], axis=0)
+        noisy, eps = pi2.sample(config, pi2_state, key, mesh=mesh)
+        theta = jnp.broadcast_to(pi2_state.params.weights, (n_devices, *noisy.weights.shape[1:]))
+        weights = jnp.concatenate([theta, noisy.weights], axis=0)
+        if mesh is not None:
+            weights = jax.lax.with_sharding_constraint(weights, pi2.batch_sharding(mesh, 3))
         costs, valid, out, trace = rollout_costs(
             task, model, geometry, start, pi2_state.params, weights
         )
-        new, info = pi2.update_with_info(config, pi2_state, eps, costs[1:], valid[1:])
+        k = n_devices  # first noisy row
+        new, info = pi2.update_with_info(config, pi2_state, eps, costs[k:], valid[k:])
         first = lambda a: a[0]  # noqa: E731
         return new, PoolUpdateInfo(
             noiseless=jax.tree.map(first, out),
             noiseless_trace=jax.tree.map(first, trace),
-            rollouts=jax.tree.map(lambda a: a[1:], out),
-            rollout_cost=costs[1:].sum(-1),
-            valid=valid[1:],
+            rollouts=jax.tree.map(lambda a: a[k:], out),
+            rollout_cost=costs[k:].sum(-1),
+            valid=valid[k:],
             n_valid=info.n_valid,
         )
 

@@ -39,17 +39,38 @@ class SceneInfo:
         objects: names of free bodies whose poses are read out and perturbed at reset.
         pos_noise: default half-width (m) of the uniform planar (x, y) noise on object positions.
         yaw_noise: default half-width (rad) of the uniform noise on object yaw about world z.
+        finger_mount: optional distance (m) of the finger mounts from the palm axis, along the
+            hand's x (finger 3's proximal joint at -finger_mount, the spread bases of fingers 1
+            and 2 at +finger_mount). ``None`` keeps ``arm7_hand.xml``'s 0.04 m. The hand file is
+            shared by every scene, so a scene that needs a wider hand moves the mounts when it
+            is loaded (``mujoco.MjSpec``), leaving the other scenes as they were tuned.
     """
 
     file: str
     objects: tuple[str, ...] = ()
     pos_noise: float = 0.0
     yaw_noise: float = 0.0
+    finger_mount: float | None = None
 
+    def __post_init__(self):
+        if self.finger_mount is not None and not 0.0 < self.finger_mount <= 0.15:
+            raise ValueError(f"finger_mount must lie in (0, 0.15] m, got {self.finger_mount!r}")
+
+
+# Finger mounts of the flashlight scene's hand (m from the palm axis). With the file's 0.04 the
+# straight fingers leave 6 cm around the 5 cm flashlight, and a 4 cm misplacement put a fingertip
+# head-on against it (no sideways force to give in to); at 0.07 the knuckles sit at the palm's
+# rim and the aperture is 12 cm (experiments/grasp_uncertainty.py).
+FLASHLIGHT_FINGER_MOUNT = 0.07
 
 SCENES: dict[str, SceneInfo] = {
     # Fig. 5.6 misplaces the flashlight on a 4 cm grid over 28 x 20 cm.
-    "flashlight": SceneInfo("flashlight_scene.xml", ("flashlight",), pos_noise=0.04),
+    "flashlight": SceneInfo(
+        "flashlight_scene.xml",
+        ("flashlight",),
+        pos_noise=0.04,
+        finger_mount=FLASHLIGHT_FINGER_MOUNT,
+    ),
     "drill": SceneInfo("drill_scene.xml", ("drill",), pos_noise=0.02, yaw_noise=0.1),
     # The apparatus returns the ball to the same place; the ball rests against a stop.
     "pool": SceneInfo("pool_scene.xml", ("ball",)),
@@ -304,15 +325,32 @@ def make_spec(model: mujoco.MjModel, name: str, info: SceneInfo | None = None) -
     )
 
 
+FINGER_MOUNT_BODIES = (("f3_prox", -1.0), ("f1_base", 1.0), ("f2_base", 1.0))
+
+
+def compile_with_finger_mount(path: str | Path, finger_mount: float) -> mujoco.MjModel:
+    """``MjModel`` of the MJCF at ``path`` with the hand's finger mounts ``finger_mount`` (m) from
+    the palm axis (``SceneInfo.finger_mount``); everything else as in the file."""
+    spec = mujoco.MjSpec.from_file(str(path))
+    for name, side in FINGER_MOUNT_BODIES:
+        body = spec.body(name)
+        if body is None:
+            raise ValueError(f"{path}: finger_mount needs the hand of arm7_hand.xml (no {name!r})")
+        body.pos[0] = side * finger_mount
+    return spec.compile()
+
+
 def load_scene(scene: str | Path) -> tuple[SceneSpec, mujoco.MjModel]:
     """Load a scene (registered name or MJCF path) into MuJoCo and resolve its ids.
+
+    A registered scene's ``SceneInfo`` applies to its file also when the file is given by path
+    (e.g. the flashlight scene's ``finger_mount``).
 
     Returns:
         ``(spec, mj_model)``. Put the model on the device with ``mjx.put_model(mj_model)`` (or
         :func:`jaxasm.sim.put_model`).
     """
     path = scene_path(scene)
-    model = mujoco.MjModel.from_xml_path(str(path))
     if isinstance(scene, str) and scene in SCENES:
         info = SCENES[scene]
         name = scene
@@ -320,6 +358,10 @@ def load_scene(scene: str | Path) -> tuple[SceneSpec, mujoco.MjModel]:
         name = path.stem.removesuffix("_scene")
         info = SCENES.get(name, SceneInfo(str(path)))
         info = dataclasses.replace(info, file=str(path))
+    if info.finger_mount is None:
+        model = mujoco.MjModel.from_xml_path(str(path))
+    else:
+        model = compile_with_finger_mount(path, info.finger_mount)
     return make_spec(model, name, info), model
 
 

@@ -22,7 +22,7 @@ from mujoco import mjx
 from sim_testing import EXTRA_SCENES, SCENE_NAMES, compile_fast
 
 from jaxasm import sim
-from jaxasm.sim import control
+from jaxasm.sim import control, scene
 
 MODELS = Path(sim.scene_path("flashlight")).parent
 HORIZON = 150  # physics steps (0.3 s)
@@ -190,3 +190,30 @@ def test_home_keyframe_is_at_rest(name):
     for adr in spec.free_qpos:
         moved = np.linalg.norm(d.qpos[adr : adr + 3] - start[adr : adr + 3])
         assert moved < 3e-3, (name, adr, moved)
+
+
+def test_finger_mount_moves_only_the_finger_mounts():
+    """The flashlight scene's wider hand (``SceneInfo.finger_mount``) is the shared hand file with
+    the three finger mounts moved: at the file's own 0.04 m the compiled model is unchanged."""
+    path = sim.scene_path("flashlight")
+    plain = mujoco.MjModel.from_xml_path(str(path))
+    same = scene.compile_with_finger_mount(path, 0.04)
+    for field in ("body_pos", "body_quat", "geom_size", "geom_pos", "jnt_range", "body_mass"):
+        np.testing.assert_array_equal(getattr(same, field), getattr(plain, field), err_msg=field)
+    spec, wide = sim.load_scene("flashlight")
+    mount = sim.SCENES["flashlight"].finger_mount
+    assert mount is not None and mount > 0.04
+    moved = []
+    for name, side in scene.FINGER_MOUNT_BODIES:
+        i = mujoco.mj_name2id(wide, mujoco.mjtObj.mjOBJ_BODY, name)
+        assert wide.body_pos[i, 0] == pytest.approx(side * mount)
+        moved.append(i)
+    rest = np.setdiff1d(np.arange(wide.nbody), moved)
+    np.testing.assert_array_equal(wide.body_pos[rest], plain.body_pos[rest])
+    # Given by path, the registered scene's settings still apply.
+    _, by_path = sim.load_scene(path)
+    np.testing.assert_array_equal(by_path.body_pos, wide.body_pos)
+    with pytest.raises(ValueError, match="finger_mount"):
+        sim.SceneInfo("flashlight_scene.xml", finger_mount=0.5)
+    with pytest.raises(ValueError, match="f3_prox"):
+        scene.compile_with_finger_mount(sim.scene_path("box"), 0.07)
