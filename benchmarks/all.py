@@ -29,7 +29,14 @@ CPU_BENCHMARKS = (
     "pi2_tasks",
     "grasp_grid",
 )
-RENDERED = (*CPU_BENCHMARKS, "gpu", "sim_throughput_gpu", "sim_throughput_gpu_h200")  # lent GPUs
+RENDERED = (
+    *CPU_BENCHMARKS,
+    "gpu",
+    "sim_throughput_gpu",
+    "sim_throughput_gpu_h200",
+    "grasp_grid_gpu",
+    "multi_gpu",
+)  # lent GPUs
 START, END = "<!-- generated:start -->", "<!-- generated:end -->"
 
 

@@ -28,16 +28,20 @@ What quick mode shows (2-core CPU, seed 0): the order of Fig. 5.6, (c) > (b) > (
 (c) grasps 12 of 48 cells (192 cm^2, farthest 12.6 cm from nominal), force control (b) 8
 (128 cm^2) and open loop (a) 7 (112 cm^2, farthest 8.9 cm). Adaptation wins where the flashlight
 stands closer than planned: the palm or a fingertip meets it early and the plan gives way instead
-of pushing it over: it knocks the flashlight over in 6 cells, against 16 (b) and 18 (a)
-(``n_standing``). Every success lies within 4 cm sideways, and the thesis's "up to 23 cm" is not
-reached: the farthest cell of this grid is 20 cm from nominal, and cells beyond the nominal pose
-(offset x > 0) are out of reach of the fixed-goal skill in every mode (nothing touches the
-flashlight before the fingers close, so there is nothing to adapt to). The scene's hand has its
-finger mounts at 7 cm from the palm axis (``jaxasm.sim.scene.FLASHLIGHT_FINGER_MOUNT``); with the
-shared hand file's 4 cm the straight fingers left 6 cm around the 5 cm flashlight, a fingertip met
-it head-on at 4 cm sideways, and the grid gave 5 / 4 / 4 cells ((c) / (b) / (a)). The gains
-(Sec. 5.3.3 allows them to vary) and the inertial compensation are described in
-``jaxasm.sim.grasp``.
+of pushing it over. It knocks the flashlight over in 6 cells, against 16 (b) and 18 (a)
+(``n_standing``). Full mode (CPU, 550 steps): 11 / 8 / 6 cells ((c) / (b) / (a); 176 / 128 /
+96 cm^2; farthest 12.6 / 8.9 / 8.9 cm).
+
+Not reproduced: the thesis's "up to 23 cm". Every success lies within 4 cm sideways. The farthest
+cell of this grid is 20 cm from nominal. Cells beyond the nominal pose (offset x > 0) fail in every
+mode: nothing touches the flashlight before the fingers close, so there is nothing to adapt to,
+and the closing fingers then knock it over (4 cm beyond) or miss it (8 cm and more).
+
+The hand: the scene's finger mounts sit 7 cm from the palm axis
+(``jaxasm.sim.scene.FLASHLIGHT_FINGER_MOUNT``). With the shared hand file's 4 cm the straight
+fingers left 6 cm around the 5 cm flashlight, a fingertip met it head-on at 4 cm sideways, and the
+quick grid gave 5 / 4 / 4 cells. The gains (Sec. 5.3.3 allows them to vary) and the inertial
+compensation are described in ``jaxasm.sim.grasp``.
 """
 
 from __future__ import annotations
