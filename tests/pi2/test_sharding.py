@@ -1,9 +1,8 @@
 """Sharded PI²: the update over 4 (emulated CPU) devices equals the single-device update."""
 
-import os
-import subprocess
-import sys
 import textwrap
+
+from jaxasm_testing import run_on_emulated_devices
 
 SCRIPT = textwrap.dedent(
     """
@@ -72,11 +71,4 @@ SCRIPT = textwrap.dedent(
 
 
 def test_sharded_update_equals_single_device_update():
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
-    env["JAX_PLATFORMS"] = "cpu"
-    out = subprocess.run(
-        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "OK" in out.stdout
+    run_on_emulated_devices(SCRIPT)

@@ -1,10 +1,9 @@
 """The pool PI² update (MJX rollouts included) split over 4 emulated CPU devices equals the
 one-device update for the same key (``pool.make_pi2_update(mesh=)``, issue #11's check)."""
 
-import os
-import subprocess
-import sys
 import textwrap
+
+from jaxasm_testing import run_on_emulated_devices
 
 SCRIPT = textwrap.dedent(
     """
@@ -50,12 +49,4 @@ SCRIPT = textwrap.dedent(
 
 
 def test_sharded_pool_update_equals_single_device_update():
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
-    env["JAX_PLATFORMS"] = "cpu"
-    out = subprocess.run(
-        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=900
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    # mujoco.mjx prints its optional-backend notices to stdout before the script's own line.
-    assert out.stdout.strip().splitlines()[-1].startswith("OK"), out.stdout
+    run_on_emulated_devices(SCRIPT)
