@@ -6,7 +6,8 @@ static argument of the jitted functions; the ``mjx.Model`` is always passed sepa
 be randomised and vmapped (``randomize``).
 
 Scenes (``SCENES``), thesis sections in brackets:
-    ``flashlight``  arm + hand, upright cylinder to grasp under pose uncertainty (5.3.6)
+    ``flashlight``  arm + hand (finger mounts widened), upright cylinder to grasp under pose
+                    uncertainty (5.3.6)
     ``drill``       arm + hand, drill with a spring-loaded trigger (5.4.5)
     ``pool``        arm + hand holding a cue, cue ball on a tilted table, scan line (4.3.5)
     ``box``         two task-frame chopstick grippers and a box to flip (4.3.6)
