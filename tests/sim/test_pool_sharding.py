@@ -24,7 +24,7 @@ SCRIPT = textwrap.dedent(
     new_1, info_1 = single.lower(state, key).compile(options)(state, key)
     compiled = sharded.lower(state, key).compile(options)
     new_4, info_4 = compiled(state, key)
-    # The MJX batch really is split: the rollouts' inputs are partitioned over the 4 devices.
+    # The MJX batch really is split: the rollouts' outcomes come back spread over 4 devices.
     assert len(info_4.rollouts.phi_T.sharding.device_set) == 4
     assert info_1.rollout_cost.shape == info_4.rollout_cost.shape == (8,)
     costs = np.asarray(info_1.rollout_cost)
