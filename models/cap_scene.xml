@@ -10,7 +10,7 @@
   axis). While the pin is under the ridge, pulling the cap up presses the pin against it; once the
   cap has been turned so far that the pin is past the ridge's end (from about 243 degrees: pulled
   up, the pin slides off the ridge's rounded end), it lifts freely. The cap's initial angle (the qpos of
-  cap_hinge, randomised per trial by experiments/manipulation_graph.py) therefore sets how much
+  cap_hinge, randomised per trial by the cap task's reset, jaxasm/sim/tasks/cap.py) therefore sets how much
   rotation the release needs; the robot cannot see it.
 
   The hinge's lower limit (0) is the fully screwed-in cap: turning it back tightens it against

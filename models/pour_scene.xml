@@ -24,7 +24,7 @@
       <site name="cup_rim" type="sphere" size="0.006" pos="0 0 0.1" group="3"/>
     </body>
     <!-- On the hand's uncoupled pour path (which runs GRASP_OFFSET = 3 cm before the bottle's
-         axis, experiments/pour_sequence.py): without the coupling term the plan hits it. -->
+         axis, jaxasm/sim/tasks/pour.py): without the coupling term the plan hits it. -->
     <site name="obstacle" type="sphere" size="0.025" pos="0.715 0.13 0.24" rgba="0.2 0.3 0.9 0.6"/>
     <site name="place" type="cylinder" size="0.03 0.001" pos="0.725 0.15 0.001" rgba="1 1 1 0.5"/>
   </worldbody>

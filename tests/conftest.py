@@ -2,9 +2,14 @@
 
 import os
 
-# MJX-free tests: keep XLA's CPU defaults; a persistent cache keeps re-runs fast.
+# MJX-free tests: keep XLA's CPU defaults; a persistent cache keeps re-runs fast. Each pytest-xdist
+# worker (the default suite runs on 2, see pyproject.toml) keeps its own cache directory, so two
+# processes never write the same entry.
 os.environ.setdefault(
-    "JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache")
+    "JAX_COMPILATION_CACHE_DIR",
+    os.path.join(
+        os.path.dirname(__file__), "..", ".jax_cache", os.environ.get("PYTEST_XDIST_WORKER", "main")
+    ),
 )
 
 # MJX on CPU needs --xla_cpu_use_fusion_emitters=false (thousands of times faster steps; see
@@ -32,3 +37,33 @@ def x64(request):
 def maybe_jit(request):
     """Identity or ``jax.jit``, to run a numerics test both eagerly and compiled."""
     return jax.jit if request.param else (lambda f, **_: f)
+
+
+# Files that compile several MJX programs, slowest first (measured with --durations on the
+# 2-core VM). The default run splits whole files over two workers (pyproject.toml); handing the
+# long files out first keeps one worker from finishing a long file alone at the end.
+SLOW_FILES = (
+    "sim/test_pool_sharding.py",
+    "sim/test_models.py",
+    "sim/tasks/test_own_task_tutorial.py",
+    "sim/tasks/test_grasp.py",
+    "sim/tasks/test_pour.py",
+    "sim/tasks/test_cap.py",
+    "sim/tasks/test_pool.py",
+    "sim/tasks/test_drill.py",
+    "sim/test_env.py",
+    "sim/test_sim_rollout.py",
+    "sim/test_control.py",
+    "experiments/test_dmp_experiments.py",
+    "sim/tasks/test_box_flip.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    root = os.path.dirname(__file__)
+
+    def rank(item):
+        path = os.path.relpath(str(item.path), root).replace(os.sep, "/")
+        return SLOW_FILES.index(path) if path in SLOW_FILES else len(SLOW_FILES)
+
+    items.sort(key=rank)  # stable: the order inside a file and among the rest is kept

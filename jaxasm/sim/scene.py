@@ -61,7 +61,7 @@ class SceneInfo:
 # Finger mounts of the flashlight scene's hand (m from the palm axis). With the file's 0.04 the
 # straight fingers leave 6 cm around the 5 cm flashlight, and a 4 cm misplacement put a fingertip
 # head-on against it (no sideways force to give in to); at 0.07 the knuckles sit at the palm's
-# rim and the aperture is 12 cm (experiments/grasp_uncertainty.py).
+# rim and the aperture is 12 cm (``jaxasm.sim.tasks.grasp``, Sec. 5.3.6).
 FLASHLIGHT_FINGER_MOUNT = 0.07
 
 SCENES: dict[str, SceneInfo] = {
@@ -77,9 +77,9 @@ SCENES: dict[str, SceneInfo] = {
     "pool": SceneInfo("pool_scene.xml", ("ball",)),
     "box": SceneInfo("box_scene.xml", ("box",), pos_noise=0.005, yaw_noise=0.05),
     "head": SceneInfo("head_scene.xml", ()),
-    # Grasp-pour-place demonstration of Sec. 4.2 (experiments/pour_sequence.py).
+    # Grasp-pour-place demonstration of Sec. 4.2 (``jaxasm.sim.tasks.pour``).
     "pour": SceneInfo("pour_scene.xml", ("bottle",)),
-    # Cap on a hinge + slide of a fixed bottle (experiments/manipulation_graph.py); no free body.
+    # Cap on a hinge + slide of a fixed bottle (``jaxasm.sim.tasks.cap``); no free body.
     "cap": SceneInfo("cap_scene.xml", ()),
 }
 
