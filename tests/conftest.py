@@ -44,6 +44,7 @@ def maybe_jit(request):
 # long files out first keeps one worker from finishing a long file alone at the end.
 SLOW_FILES = (
     "sim/test_pool_sharding.py",
+    "test_distributed.py",
     "sim/test_models.py",
     "sim/tasks/test_own_task_tutorial.py",
     "sim/tasks/test_grasp.py",

@@ -22,9 +22,15 @@ Options:
   previous update), so ``info.noiseless_cost`` comes at no extra program.
 * ``mesh``: a ``jax.sharding.Mesh`` from ``rollout_mesh``; the rollout batch is split over its
   devices (K must divide evenly; the noiseless rollout is run once per device so that K + D
-  does). Without it nothing constrains the layout.
+  does). Without it nothing constrains the layout. The mesh may span several processes
+  (``jaxasm.distributed``): every process calls ``update`` with the same state and key, samples
+  and rolls out only the rows of its own devices, and the reductions over the rollouts run as
+  collectives. The new state, ``n_valid`` and the noiseless rollout's outputs come back
+  replicated (readable on every process, identical there); ``costs``, ``valid`` and ``aux`` stay
+  split over the rollout axis (``jaxasm.distributed.gather`` assembles them).
 * ``jit=False`` for rollouts that cannot be traced (MuJoCo's C rollouts on CPU threads):
-  sampling and the update stay jitted, the rollouts run in between on the host.
+  sampling and the update stay jitted, the rollouts run in between on the host (one process
+  only: a mesh over several processes is refused).
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ import numpy as np
 from jaxasm.dmp.config import DMPParams
 from jaxasm.pi2.algorithm import init, sample, update_with_info
 from jaxasm.pi2.config import PI2Config, PI2State
-from jaxasm.pi2.sharding import batch_sharding
+from jaxasm.pi2.sharding import batch_sharding, replicated, spans_processes
 
 
 class LearnerInfo(NamedTuple):
@@ -126,13 +132,19 @@ def learner(
         ``learner.update.lower(state, key).compile(options)`` gives a compiled one.
 
     Raises:
-        ValueError: K not divisible over the mesh.
+        ValueError: K not divisible by the mesh's device count (all processes' devices), or
+            ``jit=False`` with a mesh over several processes.
     """
     n_devices = 1 if mesh is None else mesh.devices.size
     if config.n_rollouts % n_devices:
         raise ValueError(
             f"config.n_rollouts ({config.n_rollouts}) must be divisible by the {n_devices} "
             "devices of mesh"
+        )
+    if mesh is not None and not jit and spans_processes(mesh):
+        raise ValueError(
+            "jit=False (host rollouts) needs a mesh of one process's devices; this mesh spans "
+            "several processes (jaxasm.distributed), whose rows a host function cannot read"
         )
     copies = n_devices if noiseless else 0
 
@@ -161,16 +173,25 @@ def learner(
         costs, valid = jnp.asarray(costs), jnp.asarray(valid, bool)
         new, info = update_with_info(config, state, eps, costs[k:], valid[k:])
         totals = costs.sum(-1)
-        head = lambda a: a[0]  # noqa: E731
+        if mesh is None:
+            pin = lambda x: x  # noqa: E731
+        else:
+            # Every process ends with the same policy: what is reduced over the rollouts (and
+            # the one noiseless row) is pinned replicated, whatever layout XLA would pick.
+            pin = lambda x: jax.lax.with_sharding_constraint(x, replicated(mesh))  # noqa: E731
+        head = lambda a: pin(a[0])  # noqa: E731
         tail = lambda a: a[k:]  # noqa: E731
         nan = jnp.full((), jnp.nan, totals.dtype)
-        return new, LearnerInfo(
+        noiseless_cost = head(totals) if k else nan
+        return jax.tree.map(pin, new), LearnerInfo(
             costs=totals[k:],
             valid=info.cost_to_go[:, 0] < jnp.inf,
-            n_valid=info.n_valid,
+            n_valid=pin(info.n_valid),
             aux=None if aux is None else jax.tree.map(tail, aux),
-            noiseless_cost=totals[0] if k else nan,
-            noiseless_valid=(valid[0] & jnp.isfinite(totals[0])) if k else jnp.zeros((), bool),
+            noiseless_cost=noiseless_cost,
+            noiseless_valid=(
+                (head(valid) & jnp.isfinite(noiseless_cost)) if k else jnp.zeros((), bool)
+            ),
             noiseless_aux=None if (aux is None or not k) else jax.tree.map(head, aux),
         )
 

@@ -3,9 +3,10 @@
 The algorithm code does not change: ``sample``, the caller's batched rollouts and ``update`` are
 jitted functions of arrays whose leading axis is the rollout index k, so placing those arrays on a
 ``Mesh`` with the batch axis split lets XLA partition the work (each device rolls out K / n
-rollouts; the reductions over k in ``update`` become all-reduces). For several hosts, call
-``jax.distributed.initialize()`` first; ``jax.devices()`` then spans every host and the same mesh
-covers them.
+rollouts; the reductions over k in ``update`` become all-reduces). For several processes (hosts,
+or one per GPU), call ``jaxasm.distributed.initialize()`` first; ``jax.devices()`` then spans
+every process and the same mesh covers them: each process computes the rows on its own devices,
+and the reductions run as collectives between processes (gloo on CPU, NCCL on GPU).
 """
 
 from __future__ import annotations
@@ -30,11 +31,23 @@ def batch_sharding(mesh: Mesh, ndim: int) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec(BATCH_AXIS, *([None] * (ndim - 1))))
 
 
+def replicated(mesh: Mesh) -> NamedSharding:
+    """Sharding of an array held whole by every device of ``mesh`` (so by every process)."""
+    return NamedSharding(mesh, PartitionSpec())
+
+
+def spans_processes(mesh: Mesh) -> bool:
+    """Whether ``mesh`` holds devices of more than one process (``jax.distributed``)."""
+    return len({d.process_index for d in mesh.devices.flat}) > 1
+
+
 def shard_batch(tree, mesh: Mesh):
     """Place every array leaf of ``tree`` with its leading axis split over ``mesh``.
 
     Scalars (e.g. a shared tau) are replicated. The leading size must be divisible by the number
-    of devices.
+    of devices. ``tree`` holds the whole batch, so on a mesh over several processes every process
+    passes the same values (inside a jitted program, ``sample(mesh=)`` builds each process's rows
+    where they are used instead).
     """
     n = mesh.devices.size
 

@@ -78,8 +78,9 @@ DEFAULT_RANDOMIZATION = Randomization()
 
 
 def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
-    """``mjx.put_model`` (kept here so callers need only ``jaxasm.sim``)."""
-    return mjx.put_model(mj_model)
+    """``mjx.put_model`` on this process's first device (kept here so callers need only
+    ``jaxasm.sim``; see ``jaxasm.sim._mjx`` for why the device is named)."""
+    return _mjx.put_model(mj_model)
 
 
 @jax.tree_util.register_dataclass

@@ -25,6 +25,7 @@ from jaxasm.skills.skill import (
     Skill,
     _check_params_values,
     _now,
+    check_writer,
     load_live,
     read_json,
     read_skill_files,
@@ -168,8 +169,9 @@ def save_library(path, library: SkillLibrary) -> Path:
     """
     if not isinstance(library, SkillLibrary):
         raise TypeError(f"expected a SkillLibrary, got {type(library).__qualname__}")
+    check_writer()  # before the directory is touched
     for skill in library.skills:
-        _check_params_values(skill.name, skill.params)  # before the directory is touched
+        _check_params_values(skill.name, skill.params)
     return _atomic.save_versioned(path, lambda d: _write_library(d, library))
 
 

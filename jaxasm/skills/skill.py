@@ -215,6 +215,36 @@ def _ocp():
     return ocp
 
 
+def check_writer() -> None:
+    """Raise ``ValueError`` unless this process may write checkpoints (process 0, or alone).
+
+    orbax 0.12 writes NumPy arrays from process 0 only: in a ``jax.distributed`` run a save by
+    any other process would produce a version without its array files.
+    """
+    if jax.process_index() != 0:
+        raise ValueError(
+            f"process {jax.process_index()} of a multi-process run cannot write a checkpoint "
+            "(orbax stores NumPy arrays from process 0 only); save from process 0, e.g. with "
+            "jaxasm.distributed.save_skill"
+        )
+
+
+def _checkpointer():
+    """An orbax checkpointer local to this process (also in a multi-process run).
+
+    A skill is a small host-side pytree written (by process 0, ``check_writer``) and read by
+    whichever process calls ``save_skill`` / ``load_skill``. orbax's default would make every
+    process of a ``jax.distributed`` run take part in each save and load (barriers over all
+    processes), so a save by one process alone would wait forever; naming this process as the
+    only active one skips those barriers (``jaxasm.distributed.save_skill`` is the save of a
+    multi-process run).
+    """
+    ocp = _ocp()
+    me = jax.process_index()
+    options = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+    return ocp.StandardCheckpointer(multiprocessing_options=options)
+
+
 def _first_line(e: BaseException) -> str:
     text = str(e).strip().splitlines()
     return f"{type(e).__name__}: {text[0][:300] if text else ''}"
@@ -226,6 +256,7 @@ def write_skill_files(directory: Path, skill: Skill) -> None:
 
     if not isinstance(skill, Skill):
         raise TypeError(f"expected a Skill, got {type(skill).__qualname__}")
+    check_writer()
     _check_params_values(skill.name, skill.params)
     ckind = config_kind_of(skill.config)
     config_json = ckind.to_json(skill.config)
@@ -265,8 +296,7 @@ def write_skill_files(directory: Path, skill: Skill) -> None:
     }
     # NumPy leaves rather than jax.Arrays: the checkpoint then records no device or sharding and
     # restores on any backend (orbax's leniency with NumPy targets is guarded in _restore).
-    ocp = _ocp()
-    checkpointer = ocp.StandardCheckpointer()
+    checkpointer = _checkpointer()
     try:
         checkpointer.save(directory / ARRAYS_DIR, _nested(arrays.items()))
         checkpointer.wait_until_finished()
@@ -386,8 +416,7 @@ def _restore(arrays_dir: Path, target: dict, expected: dict) -> dict:
     """Restore the arrays of ``arrays_dir`` strictly against ``target``; ``{path: ndarray}``."""
     if not arrays_dir.is_dir():
         raise CheckpointError(f"{arrays_dir}: missing")
-    ocp = _ocp()
-    checkpointer = ocp.StandardCheckpointer()
+    checkpointer = _checkpointer()
     try:
         # orbax 0.12.13 restores NumPy-saved arrays at their stored shape whatever the target
         # says and casts them to the target's dtype, so shapes and dtypes on disk are compared
@@ -530,11 +559,13 @@ def save_skill(path, skill: Skill) -> Path:
 
     Raises:
         ValueError: ``skill`` cannot be stored (unregistered types, non-JSON metadata, PRNG keys,
-            NaN/inf params or a tau that is not positive), or ``path`` holds files this library
-            did not write (it never deletes or replaces those; see ``jaxasm.skills._atomic``).
+            NaN/inf params or a tau that is not positive), ``path`` holds files this library
+            did not write (it never deletes or replaces those; see ``jaxasm.skills._atomic``),
+            or this is not process 0 of a multi-process run (``jaxasm.distributed.save_skill``).
     """
     if isinstance(skill, Skill):
-        _check_params_values(skill.name, skill.params)  # before the directory is touched
+        check_writer()  # before the directory is touched
+        _check_params_values(skill.name, skill.params)
     return _atomic.save_versioned(path, lambda d: write_skill_files(d, skill))
 
 

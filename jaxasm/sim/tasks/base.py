@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxasm.pi2.sharding import batch_sharding, replicated
+
 
 class Trace(NamedTuple):
     """One rollout's record, every time series with a leading [T] axis (vmapped: [B, T, ...]).
@@ -357,6 +359,93 @@ def native_batch_rollouts(task: Task, params, key: jax.Array) -> Batch:
     trace, costs, valid, out = jax.tree.map(lambda *a: np.stack(a), *results)
     valid = np.asarray(valid) & ~np.asarray(trace.diverged) & np.all(np.isfinite(costs), -1)
     return Batch(trace, np.asarray(costs), valid, out)
+
+
+class Evaluation(NamedTuple):
+    """Counts of one policy's trials (``evaluator``); [] int32 arrays, replicated over a mesh.
+
+    Attributes:
+        n_success: trials that are valid and whose outcome has ``success``.
+        n_valid: trials that did not diverge and whose costs are finite.
+        n_trials: trials run.
+    """
+
+    n_success: jax.Array
+    n_valid: jax.Array
+    n_trials: jax.Array
+
+    @property
+    def success_rate(self) -> jax.Array:
+        """``n_success / n_trials`` (invalid trials count as failures)."""
+        return self.n_success / self.n_trials
+
+
+def evaluator(
+    task: Task,
+    n_trials: int,
+    *,
+    mesh=None,
+    model=None,
+    state=None,
+    randomize: bool = True,
+) -> Callable[[Any, jax.Array], Evaluation]:
+    """A jitted success count: ``evaluate(params, key) -> Evaluation``.
+
+    The noise-free policy ``params`` (one policy, no batch axis) runs in ``n_trials``
+    environments drawn from ``key`` exactly as ``batch_rollouts`` draws them (trial ``i`` from
+    ``split(key, n_trials)[i]``, randomised models if the task has a randomisation), or all from
+    ``state``. With ``mesh`` (``pi2.rollout_mesh``) the trials are split over its devices, also
+    over several processes (``jaxasm.distributed``): each process runs only the trials of its
+    own devices and the counts are summed by a collective, so every process receives the same
+    counts, equal to a one-device run's (integers, no rounding). For more trials than fit in
+    memory at once, call it with ``fold_in(key, i)`` and add the counts.
+
+    Args:
+        task: a loaded, traceable ``Task``.
+        n_trials: trials per call (divisible by the mesh's device count).
+        mesh: optional ``Mesh`` to split the trials over.
+        model: the traced model (default ``task.model``).
+        state: optional single initial state shared by every trial (no randomisation).
+        randomize: randomise each environment's model (if the task has a randomisation).
+
+    Returns:
+        ``evaluate(params, key)``; ``key`` is unused with ``state``.
+
+    Raises:
+        ValueError: a native task, ``n_trials`` not a positive int, or not divisible by the
+            mesh's device count.
+    """
+    if task.native:
+        raise ValueError(f"task {task.name!r} is native; evaluator needs a traceable task")
+    if isinstance(n_trials, bool) or not isinstance(n_trials, int) or n_trials < 1:
+        raise ValueError(f"n_trials must be a positive int, got {n_trials!r}")
+    n_devices = 1 if mesh is None else mesh.devices.size
+    if n_trials % n_devices:
+        raise ValueError(
+            f"n_trials ({n_trials}) must be divisible by the {n_devices} devices of mesh"
+        )
+
+    def split(x):
+        if mesh is None or np.ndim(x) == 0:
+            return x
+        return jax.lax.with_sharding_constraint(x, batch_sharding(mesh, np.ndim(x)))
+
+    def whole(x):
+        return x if mesh is None else jax.lax.with_sharding_constraint(x, replicated(mesh))
+
+    @jax.jit
+    def evaluate(params, key):
+        tiled = jax.tree.map(
+            lambda x: x if np.ndim(x) == 0 else split(jnp.broadcast_to(x, (n_trials, *x.shape))),
+            params,
+        )
+        batch = batch_rollouts(task, tiled, key, model=model, state=state, randomize=randomize)
+        valid = split(batch.valid)
+        success = split(jnp.asarray(batch.outcome.success, bool)) & valid
+        count = lambda m: whole(jnp.sum(m, dtype=jnp.int32))  # noqa: E731
+        return Evaluation(count(success), count(valid), whole(jnp.asarray(n_trials, jnp.int32)))
+
+    return evaluate
 
 
 def pi2_rollouts(task: Task, *, model=None, state=None, randomize: bool = True, aux=None):

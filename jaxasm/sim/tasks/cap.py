@@ -551,7 +551,7 @@ def initial_states(config: CapConfig, model: CapModel, mj_model, angles) -> SimS
         mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
         d.qpos[hinge] = angle
         mujoco.mj_forward(mj_model, d)
-        datas.append(mjx.put_data(mj_model, d))
+        datas.append(_mjx.put_data(mj_model, d))
     data = jax.tree.map(lambda *a: jnp.stack(a), *datas)
     return SimState(data, jnp.zeros(len(datas), bool))
 

@@ -126,7 +126,7 @@ from jaxasm.asm.sequencing import (
     selector_step,
 )
 from jaxasm.geometry import min_jerk, tilt
-from jaxasm.sim import control
+from jaxasm.sim import _mjx, control
 from jaxasm.sim.controller import (
     Command,
     ControllerConfig,
@@ -510,7 +510,7 @@ def load(config: DrillConfig) -> tuple[mujoco.MjModel, DrillModel]:
     d = mujoco.MjData(mj_model)
     mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
     mujoco.mj_forward(mj_model, d)
-    return mj_model, DrillModel(spec, put_model(mj_model), mjx.put_data(mj_model, d))
+    return mj_model, DrillModel(spec, put_model(mj_model), _mjx.put_data(mj_model, d))
 
 
 def _placed_qpos(spec: SceneSpec, qpos, offset, yaw):
@@ -1085,7 +1085,7 @@ def native_states(model: DrillModel, mj_model: mujoco.MjModel, placement: Placem
         mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
         d.qpos[:] = _placed_qpos(spec, d.qpos, off, psi)
         mujoco.mj_forward(mj_model, d)
-        datas.append(mjx.put_data(mj_model, d))
+        datas.append(_mjx.put_data(mj_model, d))
     data = jax.tree.map(lambda *x: jnp.stack(x), *datas)
     return SimState(data, jnp.zeros((len(datas),), bool))
 

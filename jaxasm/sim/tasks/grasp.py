@@ -399,7 +399,7 @@ def home_data(spec: SceneSpec, mj_model: mujoco.MjModel) -> mjx.Data:
     d = mujoco.MjData(mj_model)
     mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
     mujoco.mj_forward(mj_model, d)
-    return mjx.put_data(mj_model, d)
+    return _mjx.put_data(mj_model, d)
 
 
 def load(config: GraspConfig) -> tuple[mujoco.MjModel, GraspModel]:

@@ -105,7 +105,7 @@ from jaxasm.sim.controller import (
     default_gains,
     init_controller,
 )
-from jaxasm.sim.env import SimState
+from jaxasm.sim.env import SimState, put_model
 from jaxasm.sim.env import reset as sim_reset
 from jaxasm.sim.scene import SceneSpec, load_scene
 from jaxasm.sim.tasks.base import Demonstration, Task, Trace, pi2_rollouts, register
@@ -365,7 +365,7 @@ def load(config: PoolConfig):
     mj_model.actuator_ctrlrange[list(spec.arm_act)] *= config.arm_torque_scale
     tip_site = int(mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "cue_tip"))
     model = PoolModel(
-        mjx=mjx.put_model(mj_model),
+        mjx=put_model(mj_model),
         geometry=pool_geometry(spec, mj_model),
         spec=spec,
         cue_tip_site=tip_site,
