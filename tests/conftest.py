@@ -46,6 +46,7 @@ SLOW_FILES = (
     "sim/test_pool_sharding.py",
     "test_distributed.py",
     "sim/test_models.py",
+    "sim/tasks/test_gradients.py",
     "sim/tasks/test_own_task_tutorial.py",
     "sim/tasks/test_grasp.py",
     "sim/tasks/test_pour.py",

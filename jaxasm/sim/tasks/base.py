@@ -162,6 +162,7 @@ _REGISTRY: dict[str, str | TaskDef] = {
     "pour": "jaxasm.sim.tasks.pour",
     "head": "jaxasm.sim.tasks.head",
     "arm": "jaxasm.sim.tasks.arm",
+    "via_reach": "jaxasm.sim.tasks.via_reach",
 }
 
 
