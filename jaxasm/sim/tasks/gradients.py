@@ -30,8 +30,9 @@ Two ways to differentiate (``mode``), measured on MuJoCo 4.0.1 / MJX with jax 0.
   data-dependent stop, and MJX's solver only skips it when ``opt.iterations == 1`` (its line
   search is already a fixed-length scan), so the model is switched to one Newton iteration
   (``reverse_mode_model``; warm-started, it moved the via-point reach's hand by < 1e-7 m over
-  20 steps). On the arm scenes compiling it took 3-5 min on a 2-core CPU even for 2-20 steps, and
-  at 20 steps in float32 the gradient of the via-point reach came out NaN; use it for small
+  20 steps). On the arm scenes compiling it took 2.5-5 min on a 2-core CPU even for 2-20 steps, and
+  at 20 steps the gradient of the via-point reach came out non-finite in float32 and in float64
+  (so not an overflow; the source is not located yet, forward mode is finite); use it for small
   models (tests/sim/tasks/test_gradients.py checks it against forward mode on a toy).
 
 Per task, measured (README's status table has the numbers): the free-space ``via_reach`` is
