@@ -144,18 +144,19 @@ def test_gradients_match_central_differences_in_float64():
         g_r = jax.jit(gradients.value_and_grad(task, wrt=wrt, mode="reverse"))(
             rev_model, state, params
         )
-    ad = ravel_pytree({f: getattr(g_f.grad, f) for f in wrt})[0]
-    ad_r = ravel_pytree({f: getattr(g_r.grad, f) for f in wrt})[0]
-    assert bool(g_f.valid) and bool(g_f.finite) and float(g_f.cost) > 1.0
-    np.testing.assert_allclose(float(g_r.cost), float(g_f.cost), rtol=1e-12)
-    # Central differences at h = 1e-6 in float64: truncation ~h^2 |J'''| and rounding
-    # ~1e-16 |J| / h, both below 1e-9 of |grad| here; 1e-6 of the largest component leaves
-    # room for neither while catching any wrong term (a missing chain-rule factor is O(1)).
-    scale = float(np.max(np.abs(fd)))
-    np.testing.assert_allclose(np.asarray(ad), np.asarray(fd), rtol=0, atol=1e-6 * scale)
-    # Forward and reverse mode differ only in the order of the same float64 operations.
-    np.testing.assert_allclose(np.asarray(ad_r), np.asarray(ad), rtol=0, atol=1e-10 * scale)
-    np.testing.assert_array_equal(np.asarray(g_f.grad.start), 0.0)  # not differentiated
+        # Flattened inside the x64 context: outside it, ravel_pytree would truncate to float32.
+        ad = ravel_pytree({f: getattr(g_f.grad, f) for f in wrt})[0]
+        ad_r = ravel_pytree({f: getattr(g_r.grad, f) for f in wrt})[0]
+        assert bool(g_f.valid) and bool(g_f.finite) and float(g_f.cost) > 1.0
+        np.testing.assert_allclose(float(g_r.cost), float(g_f.cost), rtol=1e-12)
+        # Central differences at h = 1e-6 in float64: truncation ~h^2 |J'''| and rounding
+        # ~1e-16 |J| / h, both below 1e-9 of |grad| here; 1e-6 of the largest component leaves
+        # room for neither while catching any wrong term (a missing chain-rule factor is O(1)).
+        scale = float(np.max(np.abs(fd)))
+        np.testing.assert_allclose(np.asarray(ad), np.asarray(fd), rtol=0, atol=1e-6 * scale)
+        # Forward and reverse mode differ only in the order of the same float64 operations.
+        np.testing.assert_allclose(np.asarray(ad_r), np.asarray(ad), rtol=0, atol=1e-10 * scale)
+        np.testing.assert_array_equal(np.asarray(g_f.grad.start), 0.0)  # not differentiated
 
 
 def test_batch_gradient_is_the_mean_over_valid_environments():
@@ -306,7 +307,7 @@ def test_via_reach_forward_gradient_matches_central_differences_in_float64():
             .lower(task.model, state, params)
             .compile(FAST_COMPILE)(task.model, state, params)
         )
-    ad = ravel_pytree({f: getattr(g.grad, f) for f in wrt})[0]
+        ad = ravel_pytree({f: getattr(g.grad, f) for f in wrt})[0]  # in float64, inside x64
     assert bool(g.valid) and bool(g.finite)
     scale = float(np.max(np.abs(fd)))
     assert scale > 1.0
