@@ -20,7 +20,8 @@ same environments.
 
 Learning is ``box_flip.learn`` (the one PI² learner, ``pi2.learner``, with the learning curve of
 Fig. 4.18). Quick mode (CPU, ``box_flip.QUICK``): MuJoCo's C rollouts, K = 16, 12 updates,
-200 + 200 evaluation trials; measured (seed 0): success 0.28 -> 0.575. Full mode (GPU,
+200 + 200 evaluation trials; measured (seed 0): success 0.28 -> 0.57 (0.575 before the PI² Step-4
+guard changed the update's float rounding). Full mode (GPU,
 ``box_flip.FULL``): jitted MJX rollouts, K = 2048, 20 updates, 1024 + 1024 trials.
 
 Metrics: ``success_rate_initial``, ``success_rate_learned`` (successes / ``n_trials``; a trial
