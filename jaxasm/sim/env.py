@@ -100,6 +100,18 @@ class SceneModel:
     mjx: mjx.Model
 
 
+def home_mj_data(spec: SceneSpec, mj_model: mujoco.MjModel) -> mujoco.MjData:
+    """Native ``MjData`` at the scene's home keyframe after ``mj_forward`` (kinematics, sensors).
+
+    What tasks read their frames and home poses from, and what ``_mjx.put_data`` turns into the
+    state ``reset`` would give without compiling ``mjx.forward``.
+    """
+    d = mujoco.MjData(mj_model)
+    mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
+    mujoco.mj_forward(mj_model, d)
+    return d
+
+
 def load_model(scene) -> tuple[mujoco.MjModel, SceneModel]:
     """``(mj_model, SceneModel)`` of a scene (registered name or MJCF path, see ``load_scene``)."""
     spec, mj_model = load_scene(scene)

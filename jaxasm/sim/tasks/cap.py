@@ -120,7 +120,7 @@ from jaxasm.sim.controller import (
     default_gains,
     init_controller,
 )
-from jaxasm.sim.env import SimState, put_model, randomized_in_axes
+from jaxasm.sim.env import SimState, home_mj_data, put_model, randomized_in_axes
 from jaxasm.sim.scene import SceneSpec, load_scene
 from jaxasm.sim.sensors import read_sensors
 from jaxasm.sim.tasks.base import Demonstration, Trace, register
@@ -496,9 +496,7 @@ class CapModel:
 def load(config: CapConfig) -> tuple[mujoco.MjModel, CapModel]:
     """``(mj_model, CapModel)`` of the cap scene with ``config``'s skill tables."""
     spec, mj = load_scene("cap")
-    d = mujoco.MjData(mj)
-    mujoco.mj_resetDataKeyframe(mj, d, spec.home_key)
-    mujoco.mj_forward(mj, d)
+    d = home_mj_data(spec, mj)
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, d.site_xmat[spec.grasp_site])
     ids = CapIds(

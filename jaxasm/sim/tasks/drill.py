@@ -137,7 +137,7 @@ from jaxasm.sim.controller import (
     default_gains,
     init_controller,
 )
-from jaxasm.sim.env import SimState, put_model
+from jaxasm.sim.env import SimState, home_mj_data, put_model
 from jaxasm.sim.env import randomize as _randomize
 from jaxasm.sim.scene import SceneSpec, load_scene, sensor_slice
 from jaxasm.sim.sensors import read_sensors, wrench_in_frame
@@ -507,10 +507,8 @@ def load(config: DrillConfig) -> tuple[mujoco.MjModel, DrillModel]:
     if not isinstance(config, DrillConfig):
         raise ValueError(f"config must be a DrillConfig, got {type(config).__qualname__}")
     spec, mj_model = load_scene("drill")
-    d = mujoco.MjData(mj_model)
-    mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
-    mujoco.mj_forward(mj_model, d)
-    return mj_model, DrillModel(spec, put_model(mj_model), _mjx.put_data(mj_model, d))
+    home = _mjx.put_data(mj_model, home_mj_data(spec, mj_model))
+    return mj_model, DrillModel(spec, put_model(mj_model), home)
 
 
 def _placed_qpos(spec: SceneSpec, qpos, offset, yaw):

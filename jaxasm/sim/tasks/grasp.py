@@ -91,7 +91,7 @@ from jaxasm.sim.controller import (
     controller_step,
     init_controller,
 )
-from jaxasm.sim.env import SimState, put_model
+from jaxasm.sim.env import SimState, home_mj_data, put_model
 from jaxasm.sim.scene import SceneSpec, load_scene
 from jaxasm.sim.sensors import Sensors, read_sensors
 from jaxasm.sim.spatial import quat_mul, yaw_quat
@@ -396,10 +396,7 @@ class GraspState(NamedTuple):
 
 def home_data(spec: SceneSpec, mj_model: mujoco.MjModel) -> mjx.Data:
     """``mjx.Data`` of the home keyframe (side pre-grasp, flashlight at its nominal pose)."""
-    d = mujoco.MjData(mj_model)
-    mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
-    mujoco.mj_forward(mj_model, d)
-    return _mjx.put_data(mj_model, d)
+    return _mjx.put_data(mj_model, home_mj_data(spec, mj_model))
 
 
 def load(config: GraspConfig) -> tuple[mujoco.MjModel, GraspModel]:

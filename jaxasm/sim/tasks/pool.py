@@ -105,7 +105,7 @@ from jaxasm.sim.controller import (
     default_gains,
     init_controller,
 )
-from jaxasm.sim.env import SimState, put_model
+from jaxasm.sim.env import SimState, home_mj_data, put_model
 from jaxasm.sim.env import reset as sim_reset
 from jaxasm.sim.scene import SceneSpec, load_scene
 from jaxasm.sim.tasks.base import Demonstration, Task, Trace, pi2_rollouts, register
@@ -375,9 +375,7 @@ def load(config: PoolConfig):
 
 def pool_geometry(spec: SceneSpec, mj_model: mujoco.MjModel, dtype=jnp.float32) -> PoolGeometry:
     """Task frame (pivot at the bridge, x along the home cue) and table frame from the keyframe."""
-    d = mujoco.MjData(mj_model)
-    mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
-    mujoco.mj_forward(mj_model, d)
+    d = home_mj_data(spec, mj_model)
 
     def site(name):
         i = mj_model.site(name).id

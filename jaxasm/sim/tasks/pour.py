@@ -56,7 +56,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from mujoco import mjx
 
@@ -71,7 +70,7 @@ from jaxasm.sim.controller import (
     default_gains,
     init_controller,
 )
-from jaxasm.sim.env import SimState
+from jaxasm.sim.env import SimState, home_mj_data
 from jaxasm.sim.scene import SceneSpec, load_scene
 from jaxasm.sim.sensors import read_sensors
 from jaxasm.sim.tasks.base import Demonstration, Trace, register
@@ -235,9 +234,7 @@ def load(config: PourConfig):
         raise ValueError(
             f"the plan's {n_total} steps must fill whole control steps of {stride} plan steps"
         )
-    d = mujoco.MjData(mj_model)
-    mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
-    mujoco.mj_forward(mj_model, d)
+    d = home_mj_data(spec, mj_model)
     obstacle = mj_model.site("obstacle").id
     array = functools.partial(jnp.asarray, dtype=float)  # float32 unless x64 is on
     model = PourModel(

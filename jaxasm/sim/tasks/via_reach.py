@@ -31,12 +31,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from jaxasm import dmp, geometry
-from jaxasm.sim.env import SceneModel, SimState, load_model
+from jaxasm.sim import _mjx
+from jaxasm.sim.env import SceneModel, SimState, home_mj_data, load_model
 from jaxasm.sim.env import reset as sim_reset
 from jaxasm.sim.rollout import RolloutConfig, cartesian_policy, policy_rollout
+from jaxasm.sim.scene import load_scene
 from jaxasm.sim.tasks.base import Demonstration, Trace, register
 
 
@@ -124,10 +125,7 @@ def reset(config: ViaReachConfig, model: SceneModel, key: jax.Array) -> SimState
 def home_state(mj_model: mujoco.MjModel, model: SceneModel) -> SimState:
     """``reset``'s state computed by native MuJoCo (``mj_forward``) and put on the device: no
     ``mjx.forward`` to compile. Same dtype as ``model`` (float64 under ``jax_enable_x64``)."""
-    d = mujoco.MjData(mj_model)
-    mujoco.mj_resetDataKeyframe(mj_model, d, model.spec.home_key)
-    mujoco.mj_forward(mj_model, d)
-    data = mjx.put_data(mj_model, d)
+    data = _mjx.put_data(mj_model, home_mj_data(model.spec, mj_model))
     # put_data keeps MuJoCo's int32 ids; MJX's step returns the default int (int64 under x64).
     int_ = jnp.zeros((), int).dtype
     data = jax.tree.map(lambda a: a.astype(int_) if a.dtype == np.int32 else a, data)
@@ -169,11 +167,8 @@ def demonstration(config: ViaReachConfig, model: SceneModel, start=None) -> Demo
     ``start`` [3]: the home grasp-site position (default: from the home keyframe, native MuJoCo).
     """
     if start is None:
-        mj_model, _ = load_model("pour")
-        d = mujoco.MjData(mj_model)
-        mujoco.mj_resetDataKeyframe(mj_model, d, model.spec.home_key)
-        mujoco.mj_forward(mj_model, d)
-        start = d.site_xpos[model.spec.grasp_site]
+        _, mj_model = load_scene("pour")  # native only: no second mjx.Model on the device
+        start = home_mj_data(model.spec, mj_model).site_xpos[model.spec.grasp_site]
     start = np.asarray(start, np.float64)
     n = int(round(config.duration / config.dt)) + 1
     path = geometry.min_jerk_path(start, start + np.asarray(config.goal), n)
