@@ -64,6 +64,7 @@ def machine_info() -> dict:
         "jax": jax.__version__,
         "jax_backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
+        "device_kinds": sorted({d.device_kind for d in jax.devices()}),  # the card's name
         "jax_enable_x64": bool(jax.config.jax_enable_x64),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }

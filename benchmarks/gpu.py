@@ -148,6 +148,9 @@ def main(argv=None) -> int:
     batches = [b for b in (1_000, 10_000, 100_000, 1_000_000) if b <= args.max_batch]
     report = {
         "benchmark": "gpu",
+        "command": " ".join(
+            ["python -m benchmarks.gpu", *(sys.argv[1:] if argv is None else argv)]
+        ),
         "machine": machine_info(),
         "ceilings": {"bandwidth_bytes_per_s": bandwidth, "fp32_flop_per_s": rate},
         "rows": [],

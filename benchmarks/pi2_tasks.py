@@ -105,11 +105,21 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=DEFAULT_JSON)
     parser.add_argument("--quick", action="store_true", help="accepted for benchmarks.all")
     args = parser.parse_args(argv)
-    report = {"benchmark": "pi2_tasks", "machine": machine_info(), "rows": []}
+    if jax.default_backend() == "cpu":
+        bandwidth = CPU_BANDWIDTH
+    else:  # the floor over this device's measured copy bandwidth
+        from benchmarks.gpu import measure_ceilings
+
+        bandwidth = measure_ceilings()[0]
+    command = " ".join(
+        ["python -m benchmarks.pi2_tasks", *(sys.argv[1:] if argv is None else argv)]
+    )
+    report = {"benchmark": "pi2_tasks", "command": command, "machine": machine_info(), "rows": []}
+    report["bandwidth_bytes_per_s"] = bandwidth
     for task in args.tasks:
         for k in args.k:
             log(f"{task}: full PI2 update at K = {k} (compiling)")
-            report["rows"].append(bench(task, k, CPU_BANDWIDTH, repeats=1))
+            report["rows"].append(bench(task, k, bandwidth, repeats=1))
             log(f"  {report['rows'][-1]['seconds']:.2f} s per update")
             write_json(args.json, report)
     return 0
