@@ -10,6 +10,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from jaxasm._progress import eta_s, format_duration
 from jaxasm.dmp.config import DMPParams
 from jaxasm.pi2.config import PI2Config, PI2State
 from jaxasm.pi2.learner import LearnerInfo, learner
@@ -56,7 +57,8 @@ def run(
             of ``rollout_costs`` on K copies of the mean policy, with the first update's
             environment key when ``with_key``).
         target_cost: stop early once the noiseless cost is at or below it.
-        progress: print one line per update to stderr.
+        progress: print one line per update to stderr: costs, valid rollouts, elapsed time and
+            the ETA of the remaining updates (from the updates after the first, which compiles).
         transform: passed to ``sample`` (exploration frame).
         jit: compile each update as one program (``pi2.learner``).
         with_key: ``rollout_costs`` takes an environment key.
@@ -83,6 +85,7 @@ def run(
 
     costs, noisy_costs, valid_counts, used = [float(evaluate(state.params))], [], [], [0]
     start = time.perf_counter()
+    first_s = None  # the first update includes its compile; the ETA uses the later ones
     for i in range(n_updates):
         key, sub = jax.random.split(key)
         state, info = lrn.update(state, sub)
@@ -94,10 +97,13 @@ def run(
         if callback is not None:
             callback(i, state, info)
         if progress:
+            elapsed = time.perf_counter() - start
+            first_s = elapsed if first_s is None else first_s
+            eta = eta_s(i + 1, n_updates, elapsed, first_s)
             print(
                 f"PI2 update {i + 1:4d}/{n_updates}: cost {costs[-1]:.6g} "
                 f"(rollouts {noisy_costs[-1]:.6g}, valid {valid_counts[-1]}/"
-                f"{config.n_rollouts}) [{time.perf_counter() - start:.1f} s]",
+                f"{config.n_rollouts}) [{format_duration(elapsed)}, ETA {format_duration(eta)}]",
                 file=sys.stderr,
                 flush=True,
             )
