@@ -51,7 +51,7 @@ class MinimizeState(NamedTuple):
     grad: jax.Array  # gradient at x
     direction: jax.Array  # search direction p (a descent direction)
     slope: jax.Array  # [] grad . p < 0
-    lbfgs: optax.OptState  # optax.scale_by_lbfgs state (memory of (s, y) pairs)
+    lbfgs: optax.ScaleByLBFGSState  # optax.scale_by_lbfgs state (memory of (s, y) pairs)
     step: jax.Array  # [] trial step t
     t_lo: jax.Array  # [] bracket end with the lowest Armijo value so far (0 at first)
     f_lo: jax.Array

@@ -79,7 +79,8 @@ DEFAULT_RANDOMIZATION = Randomization()
 
 def put_model(mj_model: mujoco.MjModel) -> mjx.Model:
     """``mjx.put_model`` on this process's first device (kept here so callers need only
-    ``jaxasm.sim``; see ``jaxasm.sim._mjx`` for why the device is named)."""
+    ``jaxasm.sim``). The device is named because mujoco-mjx picks ``jax.devices()[0]``, which in
+    a ``jax.distributed`` run is process 0's device in every process."""
     return _mjx.put_model(mj_model)
 
 

@@ -544,9 +544,9 @@ def load_live(path, read):
 def save_skill(path, skill: Skill) -> Path:
     """Save ``skill`` to the checkpoint directory ``path``, atomically replacing any earlier one.
 
-    ``path`` holds versioned sub-directories and a ``CURRENT`` pointer file (see
-    ``jaxasm.skills._atomic``); the live version holds ``skill.json`` (format and jaxasm
-    versions, name, times, section, config, kinds and their specs, per-array shape, dtype and
+    ``path`` holds versioned sub-directories and a ``CURRENT`` pointer file (the protocol is
+    described in ``jaxasm/skills/_atomic.py``); the live version holds ``skill.json`` (format and
+    jaxasm versions, name, times, section, config, kinds and their specs, per-array shape, dtype and
     sha256, metadata) and ``arrays/``, an orbax checkpoint of the arrays. A save killed midway
     leaves the previous checkpoint intact.
 
@@ -560,7 +560,7 @@ def save_skill(path, skill: Skill) -> Path:
     Raises:
         ValueError: ``skill`` cannot be stored (unregistered types, non-JSON metadata, PRNG keys,
             NaN/inf params or a tau that is not positive), ``path`` holds files this library
-            did not write (it never deletes or replaces those; see ``jaxasm.skills._atomic``),
+            did not write (it never deletes or replaces those; see ``jaxasm/skills/_atomic.py``),
             or this is not process 0 of a multi-process run (``jaxasm.distributed.save_skill``).
     """
     if isinstance(skill, Skill):
