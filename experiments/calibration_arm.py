@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics
+from experiments._render import save_rollouts
 from jaxasm import gp
 from jaxasm.sim import tasks
 from jaxasm.sim.tasks import arm
@@ -154,6 +155,17 @@ def main(argv=None):
             + "  ".join(f"{c} {m:.2f}±{d:.2f}" for c, m, d in zip(COMPONENTS, s["mean"], s["std"]))
         )
     figure(args.dir, errors)
+    settled = np.tile(task.model.home, (min(8, n_te), 1))  # the neck stays at home
+    settled[:, task.model.arm_qpos] = world.q[: len(settled)]  # one frame per test posture
+    save_rollouts(
+        args,
+        task,
+        {"test postures": settled, "seen by head_cam": settled},
+        "arm",
+        "settled test postures of the arm (Sec. 6.3) and the head camera's view of the hand",
+        cameras={"seen by head_cam": "head_cam"},
+        fps=2.0,
+    )
     metrics = {
         "n_pool": len(pool),
         "k": settings.k,

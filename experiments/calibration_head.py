@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics
+from experiments._render import save_rollouts
 from jaxasm import gp
 from jaxasm.sim import tasks
 from jaxasm.sim.tasks import head
@@ -62,7 +63,7 @@ def observe(task, rng, commands):
 
     Returns:
         fk [n] rigid link poses, sensed marker poses [n, 32] in the camera frame (noisy), a
-        visibility mask [n, 32], and the settle steps [n].
+        visibility mask [n, 32], the settle steps [n] and the settled configurations [n, nq].
     """
     states = head.sample_states(task.config, rng, len(commands))
     traces = [
@@ -73,7 +74,8 @@ def observe(task, rng, commands):
         jax.tree.map(lambda *a: np.stack(a)[:, 0], *parts)  # [n, ...] (T = 1)
         for parts in zip(*((t.plan, t.world, t.sensors) for t in traces))
     )
-    return plan.link_fk, sensors.markers, sensors.visible, world.settle_steps
+    qpos = np.stack([t.qpos[0] for t in traces])
+    return plan.link_fk, sensors.markers, sensors.visible, world.settle_steps, qpos
 
 
 def flat_detections(fk, sensed, mask, sim):
@@ -211,7 +213,7 @@ def main(argv=None):
         ]
     )
     mount = gp.transform.exp_delta(jnp.asarray(task.config.mount_error))
-    fk_tr, s_tr, m_tr, steps = observe(task, rng, train)
+    fk_tr, s_tr, m_tr, steps, _ = observe(task, rng, train)
     log(
         f"training: {len(train)} configurations, {int(m_tr.sum())} marker detections, settle "
         f"steps <= {steps.max()}"
@@ -240,7 +242,7 @@ def main(argv=None):
     model = gp.fit(train, corr, key=key, n_restarts=settings.n_restarts)
 
     # (3) test: spread of each marker's estimates
-    fk_te, s_te, m_te, _ = observe(task, rng, test)
+    fk_te, s_te, m_te, _, q_te = observe(task, rng, test)
     pred, _ = gp.predict(model, test)
     est_fk, mk = marker_estimates(fk_te, s_te, m_te, x)
     est_gp, _ = marker_estimates(fk_te, s_te, m_te, x, np.asarray(pred))
@@ -255,6 +257,17 @@ def main(argv=None):
             + " ".join(f"{v:.2f}" for v in s[4])
         )
     figure(args.dir, fk_stats, gp_stats, est_fk, est_gp)
+    settled = q_te[:8]  # one frame per settled test configuration
+    save_rollouts(
+        args,
+        task,
+        {"test configurations": settled, "seen by head_cam": settled},
+        "head",
+        "the first 8 settled test configurations of the head, and what its left camera sees "
+        "of the marker target (Sec. 6.2)",
+        cameras={"seen by head_cam": "head_cam"},
+        fps=2.0,
+    )
     write_metrics(
         args.dir,
         {

@@ -42,6 +42,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from experiments._render import save_rollouts  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import drill  # noqa: E402
 
@@ -122,7 +123,37 @@ def main(argv=None):
             f"{m} {out.success[j * half : (j + 1) * half].mean():.2f}" for j, m in enumerate(modes)
         ]
         log(f"eval run {r}: " + ", ".join(rates))
+    render_sequence(args, task, results)
     return report(args, cfg, results, lib, open_loop, acq_out, counts, timings, t_start, dt)
+
+
+def render_sequence(args, task, results):
+    """One moved-drill trial with online sequencing (its skill switches framed in red) beside
+    the same placement with the default sequence (Sec. 5.4.5, Fig. 5.13)."""
+    (placement, seq), (_, default) = results["likelihood"][0], results["default"][0]
+    switched = np.asarray(seq.trace.plan.switched)
+    moved = np.asarray(placement.moved) & switched.any(axis=1)
+    won_all = np.asarray(seq.outcome.success)
+    # a moved drill the sequencing won, else any moved one, else any switch, else trial 0
+    for rows in (moved & won_all, moved, switched.any(axis=1), np.ones_like(won_all)):
+        if rows.any():
+            b = int(np.flatnonzero(rows)[0])
+            break
+    where = drill.LOCATION_NAMES[placement.label[b]]
+    won = lambda batch: "success" if batch.outcome.success[b] else "failure"  # noqa: E731
+    save_rollouts(
+        args,
+        task,
+        {
+            f"sequencing ({won(seq)})": (seq.trace, b),
+            f"default sequence ({won(default)})": (default.trace, b),
+        },
+        "sequence",
+        f"the drill {'moved to' if placement.moved[b] else 'at'} {where}: online sequencing by "
+        "Eq. (5.11) (red frame: a skill switch) against the default sequence",
+        n_frames=32,
+        marks={f"sequencing ({won(seq)})": switched[b]},
+    )
 
 
 def _cat(items):

@@ -39,6 +39,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from experiments._render import save_rollouts  # noqa: E402
 from jaxasm import asm  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import box_flip  # noqa: E402
@@ -71,7 +72,9 @@ def learned_policy(task, settings, skill_dir, key):
 
 
 def record(task, run, params, key, n_trials, chunk):
-    """Execute ``params`` in ``n_trials`` randomised environments; aligned robot signals."""
+    """Execute ``params`` in ``n_trials`` randomised environments: aligned robot signals
+    [N, 100, S], success [N], phi_T [N], roll [N, T], the diverged count and qpos [N, T, nq]
+    (N: the valid trials)."""
     res = box_flip.evaluate(run, params, key, n_trials, chunk)
     keep = res.valid  # diverged simulations are dropped, as in every statistic
     stamps = (np.arange(task.config.n_steps) + 1) * task.config.dt
@@ -81,7 +84,8 @@ def record(task, run, params, key, n_trials, chunk):
     traces = np.asarray(align(jnp.asarray(res.trace.sensors[keep])))
     gamma = res.trace.world.gamma[keep]
     phi_t = np.asarray(box_flip.terminal_cost(jnp.asarray(gamma)))
-    return traces, res.outcome.success[keep], phi_t, gamma, int((~keep).sum())
+    n_div = int((~keep).sum())
+    return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep]
 
 
 @jax.jit
@@ -151,7 +155,7 @@ def main(argv=None):
     n_rec = 200 if args.quick else 2048
     log(f"learned box flip ({source}); recording {n_rec} randomised trials")
     run = box_flip.runner(task, settings.backend, nthread=settings.nthread)
-    traces, success, phi_t, gamma, n_div = record(
+    traces, success, phi_t, gamma, n_div, qpos = record(
         task, run, params, jax.random.fold_in(key, SEED_RECORD), n_rec, settings.chunk
     )
     n = len(success)
@@ -272,6 +276,13 @@ def main(argv=None):
         f"(c={c:g}, n={n_c}, m={m_s}), mean {res['mean_detection_time_s']:.2f} s after start"
     )
     save_figure(fig, args.dir, "detections.png")
+    picks = {f"detected at {step[k] * dt_sample:.2f} s": k for k in fail_te[failed[fail_te]][:1]}
+    picks.update({f"success (trial {k})": k for k in np.flatnonzero(success[test])[:1]})
+    steps = np.arange(gamma.shape[1])  # red frames: the detector has raised its alarm
+    save_rollouts(args, task, {n: (qpos[test], k) for n, k in picks.items()}, "detection",
+                  "a test failure the ASM detected (Table 5.1, thesis parameters) and a success",
+                  marks={n: steps * dt_sim >= step[k] * dt_sample for n, k in picks.items()
+                         if failed[k]})  # fmt: skip
     write_metrics(
         args.dir,
         {

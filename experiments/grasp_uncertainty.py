@@ -66,6 +66,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from experiments._render import save_rollouts  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import grasp  # noqa: E402
 
@@ -126,6 +127,30 @@ def plot(config, maps, standing, ee, path_dir):
     save_figure(fig, path_dir, "grasp_uncertainty.png")
 
 
+def render_far_cell(args, task, maps, trace):
+    """The three modes at the farthest cell the adaptive grasp won (preferring one that open
+    loop lost): the hand giving way around the misplaced flashlight (Fig. 5.6)."""
+    config = task.config
+    n_cells = maps[0].size
+    offsets = config.grid_offsets()  # from the nominal pose
+    dist = np.linalg.norm(offsets, axis=-1)
+    won, lost_open = maps[2].ravel(), ~maps[0].ravel()
+    pick = won & lost_open if np.any(won & lost_open) else won
+    if not pick.any():
+        log("no adaptive success to render")
+        return
+    cell = int(np.argmax(np.where(pick, dist, -1.0)))
+    dx, dy = offsets[cell] * 100
+    save_rollouts(
+        args,
+        task,
+        {m: (trace, k * n_cells + cell) for k, m in enumerate(grasp.MODES)},
+        "far_cell",
+        f"the three modes with the flashlight misplaced by ({dx:+.0f}, {dy:+.0f}) cm, the "
+        "farthest cell the adaptive grasp won (Sec. 5.3.6, Fig. 5.6)",
+    )
+
+
 def main(argv=None):
     args = parse_args("grasp_uncertainty", __doc__.splitlines()[0], argv)
     task = tasks.load("grasp", grasp.quick_config() if args.quick else grasp.default_config())
@@ -169,6 +194,7 @@ def main(argv=None):
     max_zeta = np.abs(trace.plan.zeta).max(axis=1).reshape(3, nx, ny, 6)
     standing = ~out.knocked_over.reshape(3, nx, ny)
     plot(config, maps, standing, trace.sensors.ee_pos, args.dir)
+    render_far_cell(args, task, maps, trace)
     per_mode = {
         name: {m: v.reshape(3, nx, ny)[k].tolist() for k, m in enumerate(grasp.MODES)}
         for name, v in (("lift_m", out.lift), ("final_tilt_rad", out.tilt))

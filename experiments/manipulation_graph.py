@@ -41,6 +41,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from experiments._render import save_rollouts  # noqa: E402
 from jaxasm import asm  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import cap  # noqa: E402
@@ -176,7 +177,28 @@ def main(argv=None):
         "decisions": decisions,
     }
     figures(args, config, model, trace, trials, decisions, edges, stats)
+    render_branch(args, task, trace, trials)
     write_metrics(args.dir, metrics)
+
+
+def render_branch(args, task, trace, trials):
+    """A trial sent on to remove the cap beside one that took the recovery branch."""
+    node = np.asarray(trace.plan.node)
+    starts = np.pad(node[:, 1:] != node[:, :-1], ((0, 0), (1, 0)))  # a skill starts
+    clean = [i for i, t in enumerate(trials) if t["success"] and not t["recoveries"]]
+    branch = [i for i, t in enumerate(trials) if t["recoveries"] or t["halted_in"]]
+    picks = {f"removed (trial {b})": b for b in clean[:1]}
+    picks.update({f"recovery, {trials[b]['final']} (trial {b})": b for b in branch[:1]})
+    save_rollouts(
+        args,
+        task,
+        {name: (trace, b) for name, b in picks.items()},
+        "graph",
+        "the cap task through the manipulation graph: a trial the lift test sent on to remove "
+        "the cap, one that took the recovery branch (Sec. 5.5.3-5.5.4; red frame: next skill)",
+        n_frames=32,
+        marks={name: starts[b] for name, b in picks.items()},
+    )
 
 
 def figures(args, config, model, trace, trials, decisions, edges, stats):

@@ -48,6 +48,7 @@ from experiments._common import (  # noqa: E402
     save_learned_skill,
     write_metrics,
 )
+from experiments._render import save_rollouts  # noqa: E402
 from jaxasm import dmp  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import box_flip  # noqa: E402
@@ -120,6 +121,22 @@ def main(argv=None):
     ax[2].legend()
     fig.suptitle(f"PI2 box flip with chopsticks ({settings.backend}, K={settings.n_rollouts})")
     save_figure(fig, args.dir, "learning_curve.png")
+    clips = {}
+    for res, name, wanted in ((initial, "initial", (False,)), (final, "learned", (True, False))):
+        won = np.asarray(res.outcome.success) & np.asarray(res.valid)
+        for ok in wanted:
+            hits = np.flatnonzero(won == ok)
+            if hits.size:  # the first such trial of the shared evaluation environments
+                what = "success" if ok else "failure"
+                clips[f"{name}: {what} (trial {hits[0]})"] = (res.trace, int(hits[0]))
+    save_rollouts(
+        args,
+        task,
+        clips,
+        "flip",
+        "evaluation trials: a failure of the initial flip, a success and a failure of the "
+        "learned one (Sec. 4.3.6)",
+    )
     write_metrics(
         args.dir,
         {

@@ -80,6 +80,7 @@ from experiments._common import (  # noqa: E402
     save_learned_skill,
     write_metrics,
 )
+from experiments._render import save_rollouts  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import pool  # noqa: E402
 
@@ -274,6 +275,14 @@ def run(args, st: Settings) -> dict:
     ax[1].legend()
     fig.suptitle("Sec. 4.3.5: pool stroke before and after PI2")
     save_figure(fig, args.dir, "tip_offset.png")
+    save_rollouts(
+        args,
+        task,
+        {"initial": traces[0], "learned": traces[-1]},
+        "stroke",
+        "noiseless stroke of the initial and the learned policy (Fig. 4.12: the learned stroke "
+        "retracts the cue before it hits the ball to the target)",
+    )
     return metrics
 
 

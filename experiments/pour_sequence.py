@@ -35,6 +35,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from experiments._render import save_rollouts  # noqa: E402
 from jaxasm.geometry import tilt  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import pour  # noqa: E402
@@ -118,6 +119,15 @@ def main(argv=None):
     )
     log(f"success: {success}")
     figure(args, task, params, trace, free_path)
+    save_rollouts(
+        args,
+        task,
+        {f"pour ({'success' if success else 'failure'})": trace},
+        "pour",
+        "grasp, transport around the obstacle with the goal moved, pour and place back "
+        "(Sec. 4.2, Fig. 4.4)",
+        n_frames=36,
+    )
     write_metrics(
         args.dir,
         {

@@ -20,9 +20,11 @@ from datetime import datetime
 from pathlib import Path
 
 from experiments._common import log
+from experiments._render import RENDERS
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 NOT_EXPERIMENTS = {"__init__", "reproduce"}
+TIMING = "timing.json"  # written by experiments._common (compile and run time)
 LOG_TAIL_LINES = 30
 LIST_HEAD = 6  # list metrics longer than this are shown as their first items and a count
 
@@ -39,7 +41,8 @@ def run_one(name: str, package_dir: Path, out: Path, quick: bool) -> dict:
     exp_dir.mkdir(parents=True, exist_ok=True)
     # The run regenerates these; clearing them keeps a crashed run from reporting an older run's
     # numbers and figures as its own.
-    for stale in [exp_dir / "metrics.json", *exp_dir.glob("*.png")]:
+    own = ["metrics.json", RENDERS, TIMING]
+    for stale in [*(exp_dir / n for n in own), *exp_dir.glob("*.png"), *exp_dir.glob("*.gif")]:
         stale.unlink(missing_ok=True)
     cmd = [sys.executable, "-m", f"{package_dir.name}.{name}", "--out", str(out)]
     if quick:
@@ -52,16 +55,26 @@ def run_one(name: str, package_dir: Path, out: Path, quick: bool) -> dict:
             cmd, cwd=package_dir.parent, stdout=log_file, stderr=subprocess.STDOUT, env=env
         )
     wall = time.perf_counter() - start
-    metrics_path = exp_dir / "metrics.json"
-    metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else {}
+    metrics, renders, timing = (_read_json(exp_dir / n) for n in ("metrics.json", RENDERS, TIMING))
+    pictures = {r.get(k) for r in renders.values() for k in ("gif", "png")}
+    rel = lambda name: (exp_dir / name).relative_to(out).as_posix()  # noqa: E731
     return {
         "status": "ok" if proc.returncode == 0 else "failed",
         "returncode": proc.returncode,
         "wall_s": round(wall, 2),
         "metrics": metrics,
-        "figures": sorted(p.relative_to(out).as_posix() for p in exp_dir.glob("*.png")),
-        "log": (exp_dir / "log.txt").relative_to(out).as_posix(),
+        "figures": sorted(rel(p.name) for p in exp_dir.glob("*.png") if p.name not in pictures),
+        "renders": {
+            name: {k: rel(v) if k in ("gif", "png") else v for k, v in r.items()}
+            for name, r in renders.items()
+        },
+        "timing": timing,
+        "log": rel("log.txt"),
     }
+
+
+def _read_json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def fmt_value(value) -> str:
@@ -93,6 +106,23 @@ def _cell(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _compile_cells(timing: dict) -> str:
+    if not timing:
+        return "- | -"
+    compile_s = timing.get("compile_s")
+    hits, misses = timing.get("cache_hits"), timing.get("cache_misses")
+    cache = "off" if timing.get("cache_dir") is None else f"{hits} / {misses}"
+    return f"{compile_s:.1f} | {cache}" if compile_s is not None else f"- | {cache}"
+
+
+def _picture_cell(renders: dict) -> str:
+    if not renders:
+        return "-"
+    drawn = sum("gif" in p for p in renders.values())
+    note = "" if drawn == len(renders) else " (not rendered: see section)"
+    return f"{drawn} of {len(renders)}{note}"
+
+
 def _tail(path: Path, n: int = LOG_TAIL_LINES) -> str:
     lines = path.read_text(errors="replace").splitlines() if path.exists() else []
     return "\n".join(lines[-n:])
@@ -107,10 +137,17 @@ def write_report(out: Path, results: dict, quick: bool, command: str, date: str)
         f"- Command: `{command}`",
         f"- Mode: {'quick' if quick else 'full'}",
         "",
-        "| experiment | status | wall time (s) |",
-        "|---|---|---|",
+        "Compile: JAX compile time inside the experiment (persistent cache hits / misses); a",
+        "second run with the compile cache on compiles almost nothing.",
+        "",
+        "| experiment | status | wall time (s) | compile (s) | cache hits / misses | pictures |",
+        "|---|---|---|---|---|---|",
     ]
-    lines += [f"| {n} | {r['status']} | {r['wall_s']:.1f} |" for n, r in results.items()]
+    lines += [
+        f"| {n} | {r['status']} | {r['wall_s']:.1f} | {_compile_cells(r.get('timing', {}))} "
+        f"| {_picture_cell(r.get('renders', {}))} |"
+        for n, r in results.items()
+    ]
     for name, r in results.items():
         lines += ["", f"## {name}", ""]
         status = f"**{r['status']}** (exit {r['returncode']}), {r['wall_s']:.1f} s"
@@ -120,6 +157,12 @@ def write_report(out: Path, results: dict, quick: bool, command: str, date: str)
             lines += [
                 f"| {_cell(k)} | {_cell(fmt_value(v))} |" for k, v in flatten(r["metrics"]).items()
             ]
+        for name, pic in r.get("renders", {}).items():
+            if "not_rendered" in pic:
+                lines += ["", f"*{name}: not rendered* ({_cell(pic['not_rendered'])})"]
+            else:
+                lines += ["", f"![{name}]({pic['gif']})", "", f"*{_cell(pic['caption'])}* "
+                          f"(filmstrip: [{Path(pic['png']).name}]({pic['png']}))"]  # fmt: skip
         for fig in r["figures"]:
             lines += ["", f"![{Path(fig).name}]({fig})"]
         if r["status"] != "ok":

@@ -1,6 +1,12 @@
 """Strict JAX settings for every test, and the float32/float64 switch for numerics tests."""
 
 import os
+import sys
+
+# Rendering tests use MuJoCo's offscreen renderer; mujoco reads MUJOCO_GL when first imported,
+# and on a Linux machine without a display only EGL can work.
+if sys.platform == "linux" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 # MJX-free tests: keep XLA's CPU defaults; a persistent cache keeps re-runs fast. Each pytest-xdist
 # worker (the default suite runs on 2, see pyproject.toml) keeps its own cache directory, so two

@@ -49,6 +49,14 @@ metrics = {{"loss": 0.123456789, "curve": list(range(20)), "quick": args.quick,
            "nested": {{"err": 2.0 / 3.0}}, "label": "a|b"}}
 (d / "metrics.json").write_text(json.dumps(metrics))
 (d / "fig.png").write_bytes({png!r})
+# what experiments._render.save_rollouts and experiments._common write
+(d / "roll.gif").write_bytes(b"GIF89a")
+(d / "roll.png").write_bytes({png!r})
+renders = {{"roll": {{"gif": "roll.gif", "png": "roll.png", "caption": "the stroke"}},
+            "cam": {{"not_rendered": "no OpenGL context", "caption": "a view"}}}}
+(d / "renders.json").write_text(json.dumps(renders))
+timing = {{"compile_s": 1.25, "cache_hits": 2, "cache_misses": 3, "cache_dir": "/c"}}
+(d / "timing.json").write_text(json.dumps(timing))
 """
 
 BAD = """
@@ -87,6 +95,8 @@ def test_full_run_reports_success_and_failure(package, tmp_path):
     (out / "skills" / "notes.txt").write_text("not a skill")
     (out / "bad").mkdir()
     (out / "bad" / "metrics.json").write_text('{"stale_metric": 1}')  # from an "earlier run"
+    (out / "bad" / "old.gif").write_bytes(b"GIF89a")
+    (out / "bad" / "renders.json").write_text('{"old": {"gif": "old.gif", "caption": "stale"}}')
 
     rc = reproduce.main(["--quick", "--out", str(out)], package_dir=package)
     assert rc == 1
@@ -115,6 +125,15 @@ def test_full_run_reports_success_and_failure(package, tmp_path):
     assert "| label | a\\|b |" in lines
     assert any(line.startswith("| curve | [0, 1, 2, 3, 4, 5, … (20 items)]") for line in lines)
     assert "![fig.png](good/fig.png)" in report
+    # Rendered rollouts: the GIF with its caption and filmstrip link, not repeated as a figure;
+    # a picture that could not be drawn says so; compile time and cache use in the table.
+    assert "![roll](good/roll.gif)" in report and "*the stroke*" in report
+    assert "[roll.png](good/roll.png)" in report and "![roll.png]" not in report
+    assert "*cam: not rendered* (no OpenGL context)" in report
+    assert any(
+        line.startswith("| good | ok |") and "| 1.2 | 2 / 3 | 1 of 2" in line for line in lines
+    )
+    assert not (out / "bad" / "old.gif").exists() and "stale" not in report
     assert (out / "good" / "fig.png").read_bytes().startswith(b"\x89PNG")
     # The failure's log tail: the end of the output and the traceback, not its beginning.
     assert "RuntimeError: boom" in report

@@ -322,9 +322,11 @@ def rollout(config: ArmConfig, model: ArmModel, state: ArmState, params) -> Trac
     if np.all(np.isfinite(q_m)):
         pose_fk = fk(model, q_m)
         marker, q, steps, settled, diverged = settle(config, model, q_m)
+        qpos = model.data.qpos.copy()  # settle leaves the settled state in model.data
     else:
         nan = _rigid(np.full(3, np.nan), np.full(4, np.nan))
         pose_fk, marker, q, steps, settled, diverged = nan, nan, np.full(7, np.nan), 0, False, True
+        qpos = np.full(model.mj.nq, np.nan)
     z = np.asarray(state.normal)
     noise = np.concatenate([config.pos_noise * z[:3], np.deg2rad(config.rot_noise_deg) * z[3:]])
     seen, observed = _observe(marker, jnp.asarray(config.mount_error), jnp.asarray(noise))
@@ -334,6 +336,7 @@ def rollout(config: ArmConfig, model: ArmModel, state: ArmState, params) -> Trac
         ArmWorld(marker, seen, q, np.int32(steps), np.bool_(settled)),
         ArmSensors(observed, np.bool_(detected)),
         diverged,
+        qpos,
     )
 
 

@@ -55,6 +55,9 @@ class Trace(NamedTuple):
             memory records: wrist wrench, knuckle torques, pads, servo signals, ...).
         valid: [T] bool, False from the step at which the simulation diverged.
         diverged: [] bool, the rollout diverged (drop it from statistics and updates).
+        qpos: [T, nq] the simulated configuration after each step (``None`` where a task does
+            not record it): what ``jaxasm.sim.render`` draws. Under ``jit`` a caller that never
+            reads it pays nothing (XLA drops unused scan outputs).
     """
 
     plan: Any
@@ -62,6 +65,7 @@ class Trace(NamedTuple):
     sensors: Any
     valid: jax.Array
     diverged: jax.Array
+    qpos: jax.Array | None = None
 
 
 class Demonstration(NamedTuple):

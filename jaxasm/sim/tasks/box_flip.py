@@ -545,7 +545,7 @@ def rollout(
 
     Returns:
         ``Trace``: plan [T, 12], world ``BoxWorld``, sensors [T, 46] (``model.robot_names``),
-        valid [T], diverged [].
+        valid [T], diverged [], qpos [T, nq].
     """
     spec = model.spec
     poses = plan(config, params)
@@ -564,11 +564,11 @@ def rollout(
         g = -model.mjx.opt.gravity  # (0, 0, +g): what an accelerometer at rest reads
         lin = d.xmat[box] @ sd[model.box_acc : model.box_acc + 3] - g
         world = BoxWorld(jnp.abs(box_roll(d.xquat[box])), lin, d.xpos[box])
-        return (new, ctrl_state), (world, sd[robot_adr], ~new.diverged)
+        return (new, ctrl_state), (world, sd[robot_adr], ~new.diverged, d.qpos)
 
     init = (state, init_controller(spec, state.data))
-    (final, _), (world, robot, valid) = jax.lax.scan(body, init, ctrl)
-    return Trace(poses, world, robot, valid, final.diverged)
+    (final, _), (world, robot, valid, qpos) = jax.lax.scan(body, init, ctrl)
+    return Trace(poses, world, robot, valid, final.diverged, qpos)
 
 
 def cost(config: BoxFlipConfig, model: BoxFlipModel, trace: Trace):
@@ -808,6 +808,7 @@ def native_batch(
         sensors=sd[..., np.asarray(model.robot_signals)].astype(np.float32),
         valid=np.broadcast_to(~diverged[:, None], (b, n_steps)),
         diverged=diverged,
+        qpos=q.astype(np.float32),
     )
     costs, valid, out = jax.device_get(_score(config, model, trace))
     valid = valid & ~diverged & np.all(np.isfinite(costs), -1)

@@ -937,12 +937,12 @@ def rollout(config: CapConfig, model: CapModel, state: SimState, params: CapPara
         plan = CapPlan(c.node, c.t, decided, g.det.failed & running, g.scores)
         world = CapWorld(cap_h, data.qpos[model.ids.hinge_qpos])
         sensors = CapSensors(x, data.site_xpos[spec.grasp_site])
-        return new, (plan, world, sensors, ~sim.diverged)
+        return new, (plan, world, sensors, ~sim.diverged, data.qpos)
 
-    final, (plan, world, sensors, valid) = jax.lax.scan(
+    final, (plan, world, sensors, valid, qpos) = jax.lax.scan(
         body, carry0, None, length=horizon(config, spec)
     )
-    return Trace(plan, world, sensors, valid, final.sim.diverged)
+    return Trace(plan, world, sensors, valid, final.sim.diverged, qpos)
 
 
 def rollouts(config: CapConfig, model: CapModel, keys, states: SimState, params: CapParams):

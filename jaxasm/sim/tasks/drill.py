@@ -755,7 +755,8 @@ def control_step(
     """One control step of a trial: sense, feedback (Eq. 5.4-5.5), controller, selection.
 
     Returns:
-        ``(SequenceState, (DrillPlan, DrillWorld, DrillSensors, diverged []))`` of this step.
+        ``(SequenceState, (DrillPlan, DrillWorld, DrillSensors, diverged [], qpos [nq]))`` of
+        this step.
     """
     lib, trial = params
     c = carry
@@ -837,7 +838,7 @@ def control_step(
     sensors = DrillSensors(
         signals=signals, ee_pos=sens.ee_pos, fingers=data.qpos[np.asarray(spec.finger_qpos)]
     )
-    return new, (plan, world, sensors, sim_new.diverged)
+    return new, (plan, world, sensors, sim_new.diverged, sim_new.data.qpos)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -865,8 +866,10 @@ def rollout(config: DrillConfig, model: DrillModel, state: SimState, params: Dri
     def body(carry, step_index):
         return control_step(config, spec, m, frame, gains, params, carry, step_index)
 
-    _, (plan, world, sensors, diverged) = jax.lax.scan(body, carry0, jnp.arange(config.n_steps))
-    return Trace(plan=plan, world=world, sensors=sensors, valid=~diverged, diverged=diverged[-1])
+    _, (plan, world, sensors, diverged, qpos) = jax.lax.scan(
+        body, carry0, jnp.arange(config.n_steps)
+    )
+    return Trace(plan, world, sensors, ~diverged, diverged[-1], qpos)
 
 
 def outcome(config: DrillConfig, model, trace: Trace) -> DrillOutcome:

@@ -667,12 +667,13 @@ def init_grasp_state(config: GraspConfig, model: GraspModel, state: SimState, pa
 
 class StepRecord(NamedTuple):
     """One control step's row of the trace (see ``GraspPlan``, ``GraspWorld``, ``GraspSensors``);
-    ``valid``: [] bool, not diverged after the step."""
+    ``valid``: [] bool, not diverged after the step; ``qpos``: [nq] after the step."""
 
     plan: GraspPlan
     world: GraspWorld
     sensors: GraspSensors
     valid: jax.Array
+    qpos: jax.Array
 
 
 def grasp_step(config, model: GraspModel, params: GraspParams, q_post, ctrl, s: GraspState, t):
@@ -719,6 +720,7 @@ def grasp_step(config, model: GraspModel, params: GraspParams, q_post, ctrl, s: 
         world=GraspWorld(sens.object_pos[0], sens.object_quat[0]),
         sensors=GraspSensors(sens.ee_pos, wrench, sens.finger_torque, sens.finger_pressure),
         valid=~sim_state.diverged,
+        qpos=sim_state.data.qpos,
     )
     new = GraspState(sim_state, position, orientation, fingers, ctrl_state, error)
     return new, record
@@ -742,7 +744,7 @@ def rollout(config: GraspConfig, model: GraspModel, state: SimState, params: Gra
 
     init = init_grasp_state(config, model, state, params)
     final, rec = jax.lax.scan(body, init, jnp.arange(config.n_steps(model.spec)))
-    return Trace(rec.plan, rec.world, rec.sensors, rec.valid, final.sim.diverged)
+    return Trace(rec.plan, rec.world, rec.sensors, rec.valid, final.sim.diverged, rec.qpos)
 
 
 def outcome(config: GraspConfig, model: GraspModel, trace: Trace) -> GraspOutcome:

@@ -364,10 +364,18 @@ def _view(link, link_fk, x_nominal, markers_world, mount_error, noise):
 pose_error = host_jit(gp.pose_error)
 
 
-def one_sample_trace(plan, world, sensors, diverged: bool) -> Trace:
-    """The ``Trace`` of one settled configuration: every leaf gets the time axis T = 1."""
+def one_sample_trace(plan, world, sensors, diverged: bool, qpos=None) -> Trace:
+    """The ``Trace`` of one settled configuration: every leaf gets the time axis T = 1
+    (``qpos`` [nq], the settled configuration, becomes [1, nq])."""
     one = lambda tree: jax.tree.map(lambda a: np.asarray(a)[None], tree)  # noqa: E731
-    return Trace(one(plan), one(world), one(sensors), np.array([not diverged]), np.bool_(diverged))
+    return Trace(
+        one(plan),
+        one(world),
+        one(sensors),
+        np.array([not diverged]),
+        np.bool_(diverged),
+        None if qpos is None else one(qpos),
+    )
 
 
 def pose_cost(err, rotation_weight: float, diverged) -> tuple[np.ndarray, np.ndarray]:
@@ -387,9 +395,11 @@ def rollout(config: HeadConfig, model: HeadModel, state: HeadState, params) -> T
     if np.all(np.isfinite(command)):
         link_fk = fk(model, command)
         link, steps, settled, diverged = settle(config, model, command)
+        qpos = model.data.qpos.copy()  # settle leaves the settled state in model.data
     else:
         nan = _rigid(np.full(3, np.nan), np.full(4, np.nan))
         link_fk, link, steps, settled, diverged = nan, nan, 0, False, True
+        qpos = np.full(model.mj.nq, np.nan)
     z = np.asarray(state.normal)
     noise = np.concatenate(
         [config.pos_noise * z[:, :3], np.deg2rad(config.rot_noise_deg) * z[:, 3:]], axis=1
@@ -411,6 +421,7 @@ def rollout(config: HeadConfig, model: HeadModel, state: HeadState, params) -> T
         HeadWorld(link, camera, np.int32(steps), np.bool_(settled)),
         HeadSensors(_np(sensed), visible),
         diverged,
+        qpos,
     )
 
 

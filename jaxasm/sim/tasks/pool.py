@@ -700,11 +700,12 @@ def rollout(config: PoolConfig, model: PoolModel, state: SimState, params: dmp.D
             ball,
             jnp.linalg.norm(d.qvel[ball_v : ball_v + 3]),
             ~new.diverged,
+            d.qpos,
         )
         return (new, new_dmp, ctrl_s), out
 
     init = (state, dmp.init_state(cfg, params), init_controller(spec, state.data))
-    (final, _, _), (plan, tip, across, ball, speed, valid) = jax.lax.scan(
+    (final, _, _), (plan, tip, across, ball, speed, valid, qpos) = jax.lax.scan(
         body, init, None, length=config.n_steps
     )
     return Trace(
@@ -713,6 +714,7 @@ def rollout(config: PoolConfig, model: PoolModel, state: SimState, params: dmp.D
         sensors=PoolSensors(tip, across),
         valid=valid,
         diverged=final.diverged,
+        qpos=qpos,
     )
 
 

@@ -474,12 +474,12 @@ def track(config: PourConfig, model: PourModel, state: SimState, ref: PourRefere
             spec, ctrl_cfg, mx, sim_state, ctrl_state, command, gains, sensors=sens
         )
         world = PourWorld(sens.object_pos[0], sens.object_quat[0])
-        return (sim_state, ctrl_state), (world, sens, ~sim_state.diverged)
+        return (sim_state, ctrl_state), (world, sens, ~sim_state.diverged, sim_state.data.qpos)
 
     carry = (state, init_controller(spec, state.data))
     inputs = (ref.pos, ref.vel, ref.quat, ref.omega, ref.fingers, ref.finger_torque)
-    (final, _), (world, sens, valid) = jax.lax.scan(body, carry, inputs)
-    return Trace(plan=ref, world=world, sensors=sens, valid=valid, diverged=final.diverged)
+    (final, _), (world, sens, valid, qpos) = jax.lax.scan(body, carry, inputs)
+    return Trace(ref, world, sens, valid, final.diverged, qpos)
 
 
 def rollout(config: PourConfig, model: PourModel, state: SimState, params: PourPolicy) -> Trace:

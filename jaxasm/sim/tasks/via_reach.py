@@ -137,7 +137,7 @@ def rollout(config: ViaReachConfig, model: SceneModel, state: SimState, params) 
     policy = cartesian_policy(model.spec, params, state.data)
     run = RolloutConfig(config.dmp_config, config.n_steps, n_substeps=config.n_substeps)
     out = policy_rollout(model.spec, run, model.mjx, state, policy)
-    return Trace(out.dmp_pos, out.ee_pos, out.sensors, out.valid, out.diverged)
+    return Trace(out.dmp_pos, out.ee_pos, out.sensors, out.valid, out.diverged, out.qpos)
 
 
 def via_error(config: ViaReachConfig, trace: Trace) -> jax.Array:

@@ -2,13 +2,16 @@
 
 Row 0 rolls out the task's demonstrated policy, row 1 the same policy with every float leaf
 NaN. The check asserts the shapes the protocol promises, that row 0 is valid with finite costs,
-and that row 1 is flagged (invalid), so a task that lets a NaN policy through fails it.
+and that row 1 is flagged (invalid), so a task that lets a NaN policy through fails it. Row 0's
+recorded configurations (``Trace.qpos``, what ``jaxasm.sim.render`` draws) must be finite and
+physical: every free and ball joint's quaternion of unit norm.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from jaxasm.sim import tasks
@@ -72,4 +75,19 @@ def check_protocol(task: tasks.Task, key=None, params=None, *, compile_options=N
     assert np.all(np.asarray(trace.valid[0])) and not bool(trace.diverged[0])
     assert not bool(valid[1]), "a NaN policy must be flagged invalid"
     assert not bool(out.success[1])
+    check_qpos(task, trace.qpos, n_steps)
     return batch
+
+
+def check_qpos(task: tasks.Task, qpos, n_steps: int) -> None:
+    """``qpos`` [2, T, nq]; row 0 finite, its free/ball-joint quaternions of unit norm."""
+    m = task.mj_model
+    assert qpos is not None, f"task {task.name!r} records no qpos"
+    assert np.shape(qpos) == (2, n_steps, m.nq), np.shape(qpos)
+    q = np.asarray(qpos[0], np.float64)
+    assert np.all(np.isfinite(q))
+    quat_at = {mujoco.mjtJoint.mjJNT_FREE: 3, mujoco.mjtJoint.mjJNT_BALL: 0}
+    for j in range(m.njnt):
+        if m.jnt_type[j] in quat_at:
+            a = m.jnt_qposadr[j] + quat_at[m.jnt_type[j]]
+            np.testing.assert_allclose(np.linalg.norm(q[:, a : a + 4], axis=-1), 1.0, atol=1e-4)

@@ -193,6 +193,12 @@ def test_mjx_agrees_with_native_mujoco(task, policy, mjx_batch):
     np.testing.assert_allclose(world.gamma[0], mjx_world.gamma[0], atol=1e-5)
     # Both rows start from the same perturbed box pose (row 1 stays there, frozen in MJX).
     np.testing.assert_allclose(world.box_pos, mjx_world.box_pos, atol=2e-5)
+    # The recorded configurations: the box's free-joint position is the box's position, and the
+    # two back-ends record the same configurations (what a rendered rollout shows).
+    box = model.spec.object_qpos[0]
+    for tr in (native.trace, mjx_batch.trace):
+        np.testing.assert_allclose(tr.qpos[0][:, box : box + 3], tr.world.box_pos[0], atol=1e-6)
+    np.testing.assert_allclose(native.trace.qpos[0], mjx_batch.trace.qpos[0], atol=1e-3)
     home = mj_model.key_qpos[model.spec.home_key][model.spec.object_qpos[0] :][:2]
     assert np.all(np.abs(world.box_pos[:, 0, :2] - home).max(-1) > 1e-4)  # the draws show
     got, want = native.trace.sensors[0], np.asarray(mjx_batch.trace.sensors[0])
