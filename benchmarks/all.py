@@ -31,6 +31,7 @@ CPU_BENCHMARKS = (
 )
 RENDERED = (
     *CPU_BENCHMARKS,
+    "compile_cache",  # two reproduce --quick runs, cold and warm (~40 min; run on its own)
     "gpu",
     "sim_throughput_gpu",
     "sim_throughput_gpu_h200",
