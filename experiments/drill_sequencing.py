@@ -41,7 +41,14 @@ import time  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from experiments._common import (  # noqa: E402
+    log,
+    parse_args,
+    progress,
+    pyplot,
+    save_figure,
+    write_metrics,
+)
 from experiments._render import save_rollouts  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import drill  # noqa: E402
@@ -110,7 +117,7 @@ def main(argv=None):
         eval_modes.append(("distance", "likelihood"))
     results = {m: [] for m in MODES}  # mode -> [(placement, batch; trace of the first run only)]
     keys = jax.random.split(k_eval, len(eval_modes))
-    for r, modes in enumerate(eval_modes):
+    for r, modes in progress(list(enumerate(eval_modes)), "evaluation run"):
         placement, trials = drill.evaluation_batch(cfg, rng, half, modes, dt)
         batch = run(placement, trials, lib, keys[r])
         out = batch.outcome

@@ -75,6 +75,7 @@ import numpy as np  # noqa: E402
 from experiments._common import (  # noqa: E402
     log,
     parse_args,
+    progress,
     pyplot,
     save_figure,
     save_learned_skill,
@@ -167,7 +168,7 @@ def run(args, st: Settings) -> dict:
     swing_frac, best_launch, best_closest = [], [], []
     n_reached = 0
     t_loop = time.perf_counter()
-    for i in range(st.n_updates + 1):
+    for i in progress(range(st.n_updates + 1), "noiseless rollout + PI2 update"):
         key, sub = jax.random.split(key)
         new_state, info = jax.device_get(compiled(state, sub))
         out = summary(info.noiseless_aux.outcome)

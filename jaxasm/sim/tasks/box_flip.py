@@ -89,6 +89,7 @@ import numpy as np
 from mujoco import mjx
 
 from jaxasm import dmp, pi2
+from jaxasm._progress import eta_s, format_duration
 from jaxasm.geometry import min_jerk, min_jerk_keyframes
 from jaxasm.sim import env
 from jaxasm.sim.controller import (
@@ -981,7 +982,7 @@ def learn(
 
     c0, s0 = noiseless(state.params)
     curve_cost, curve_succ, r_cost, r_succ, n_valid = [c0], [s0], [], [], []
-    t0 = time.perf_counter()
+    t0, first_s = time.perf_counter(), None
     for i in range(s.n_updates):
         state, info = pi2_learner.update(
             state, jax.random.fold_in(jax.random.fold_in(key, SEED_LEARN), i)
@@ -993,11 +994,15 @@ def learn(
         r_cost.append(float(np.mean(total[valid])) if valid.any() else float("nan"))
         r_succ.append(float(np.mean(np.asarray(info.aux.success))))
         n_valid.append(int(info.n_valid))
+        elapsed = time.perf_counter() - t0
+        if i == 0:
+            first_s = elapsed  # the first update compiles: the ETA leaves it out
         if log is not None:
+            eta = format_duration(eta_s(i + 1, s.n_updates, elapsed, first_s))
             log(
                 f"PI2 update {i + 1}/{s.n_updates}: noiseless cost {c:.1f} (success {sc:.2f}), "
                 f"rollouts {r_cost[-1]:.1f} (success {r_succ[-1]:.2f}, valid {n_valid[-1]}/"
-                f"{s.n_rollouts}) [{time.perf_counter() - t0:.0f} s]"
+                f"{s.n_rollouts}) [{format_duration(elapsed)}, ETA {eta}]"
             )
     return Learned(
         state,
