@@ -46,7 +46,7 @@ class Camera:
 
 # Framed by eye on each scene's home keyframe: the robot's hand and the task's object in view.
 CAMERAS: dict[str, Camera] = {
-    "pool": Camera((0.6, 0.0, 0.1), 1.5, 120.0, -25.0),
+    "pool": Camera((0.85, 0.0, 0.1), 2.2, 80.0, -30.0),
     "box_flip": Camera((0.5, -0.1, 0.06), 0.7, 160.0, -20.0),
     "grasp": Camera((0.6, 0.0, 0.1), 1.0, 135.0, -25.0),
     "drill": Camera((0.62, 0.0, 0.1), 1.1, 135.0, -25.0),
