@@ -50,6 +50,7 @@ def maybe_jit(request):
 # long files out first keeps one worker from finishing a long file alone at the end.
 SLOW_FILES = (
     "sim/test_pool_sharding.py",
+    "test_examples.py",
     "test_distributed.py",
     "sim/test_models.py",
     "sim/tasks/test_gradients.py",
