@@ -93,3 +93,21 @@ def save_rollouts(
     log(f"rendered {gif} and {png} ({len(drawn)} clips, {seconds} s)")
     _record(args.dir, name, entry)
     return entry
+
+
+def render_policies(args, task, state, policies: dict, name: str, caption: str, **kwargs) -> dict:
+    """Roll out every policy of ``policies`` (``{label: params}``, one pytree structure) from
+    ``state`` in one batched, jitted program and ``save_rollouts`` them side by side (nothing is
+    compiled when rendering cannot work here)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxasm.sim import render
+
+    if render.available() is not None:
+        return save_rollouts(args, task, {}, name, caption)  # records "not rendered" and why
+    stacked = jax.tree.map(lambda *p: jnp.stack(p), *policies.values())
+    run = jax.jit(jax.vmap(task.rollout, in_axes=(None, None, 0)))
+    trace = jax.device_get(run(task.model, state, stacked))
+    clips = {label: (trace, i) for i, label in enumerate(policies)}
+    return save_rollouts(args, task, clips, name, caption, **kwargs)

@@ -42,6 +42,7 @@ import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 from experiments._common import log, parse_args, pyplot, save_figure, write_metrics  # noqa: E402
+from experiments._render import render_policies  # noqa: E402
 from jaxasm import pi2  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import gradients, pool, via_reach  # noqa: E402
@@ -110,7 +111,8 @@ def direction_checks(fn, bases, directions, h, fast):
 
 
 def learn(lrn, params, n_updates, key, rollouts_per_update, fast):
-    """Noiseless cost per update (the policy before it, then the final one), rollouts, wall s."""
+    """Noiseless cost per update (the policy before it, then the final one), rollouts, wall s,
+    compile s and the final learner state."""
     state = lrn.init(params)
     t = time.perf_counter()
     update = lrn.update.lower(state, key).compile(FAST if fast else None)
@@ -125,7 +127,7 @@ def learn(lrn, params, n_updates, key, rollouts_per_update, fast):
         rollouts.append(i * rollouts_per_update)
         wall.append(time.perf_counter() - t0)
         state = new
-    return np.array(cost), np.array(rollouts), np.array(wall), compile_s
+    return np.array(cost), np.array(rollouts), np.array(wall), compile_s, state
 
 
 def smooth(args, st: Settings) -> dict:
@@ -150,17 +152,20 @@ def smooth(args, st: Settings) -> dict:
     )
     log(f"via_reach: PI2 {st.pi2_updates} x {st.n_rollouts} rollouts, {cfg.n_steps} steps")
     pi2_lrn = pi2.learner(config, tasks.pi2_rollouts(task, state=state), noiseless=True)
-    c_pi2, r_pi2, w_pi2, comp_pi2 = learn(
+    c_pi2, r_pi2, w_pi2, comp_pi2, s_pi2 = learn(
         pi2_lrn, params, st.pi2_updates, key, st.n_rollouts + 1, st.fast_compile
     )
     log(f"PI2 cost {c_pi2[0]:.3g} -> {c_pi2[-1]:.3g} (compile {comp_pi2:.0f} s)")
     schedule = optax.exponential_decay(st.learning_rate, 1, st.lr_decay)
     opt = optax.chain(optax.clip_by_global_norm(100.0), optax.adam(schedule))
     grad_lrn = gradients.learner(task, opt, n_envs=st.n_envs, state=state)
-    c_g, r_g, w_g, comp_g = learn(
+    c_g, r_g, w_g, comp_g, s_g = learn(
         grad_lrn, params, st.grad_updates, key, st.n_envs, st.fast_compile
     )
     log(f"gradient cost {c_g[0]:.3g} -> {c_g[-1]:.3g} (compile {comp_g:.0f} s)")
+    policies = {"initial": params, "PI2": s_pi2.params, "gradient (Adam)": s_g.params}
+    render_policies(args, task, state, policies, "reach", "the via-point reach before learning, "
+                    "after PI2 and after the first-order learner (same start)")  # fmt: skip
 
     keys = jax.random.split(jax.random.fold_in(key, 1), st.n_directions)
     dirs = jax.vmap(lambda k: random_direction(k, params, 1.0))(keys)

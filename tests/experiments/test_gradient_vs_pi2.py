@@ -35,4 +35,5 @@ def test_gradient_vs_pi2_quick_run(tmp_path):
     subprocess.run(cmd, cwd=ROOT, check=True)
     out = tmp_path / "gradient_vs_pi2"
     check_metrics(json.loads((out / "metrics.json").read_text()))
-    assert len(list(out.glob("*.png"))) == 1
+    assert (out / "gradient_vs_pi2.png").exists()
+    assert json.loads((out / "renders.json").read_text())["reach"]
