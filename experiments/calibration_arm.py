@@ -160,10 +160,9 @@ def main(argv=None):
     save_rollouts(
         args,
         task,
-        {"test postures": settled, "seen by head_cam": settled},
+        {"test postures": settled},
         "arm",
-        "settled test postures of the arm (Sec. 6.3) and the head camera's view of the hand",
-        cameras={"seen by head_cam": "head_cam"},
+        "settled test postures of the arm, whose marker the head's camera observes (Sec. 6.3)",
         fps=2.0,
     )
     metrics = {
