@@ -11,8 +11,8 @@ at zero) so that its gradient is well defined:
 p the grasp-site position (the PI² cost convention of Table 4.1: immediate costs [T]). The
 movement is a 3-D Cartesian DMP (Eq. 3.5) of the grasp-site position tracked by the
 operational-space controller of Eq. (5.6)-(5.7) (orientation, posture and fingers held at home)
-through ``sim.policy_rollout``: no contact touches the arm (the bottle stands apart on the
-table), so the rollout is a smooth function of the DMP parameters.
+through ``sim.policy_rollout``: no contact touches the arm (``load`` moves the pour scene's
+bottle 0.5 m aside), so the rollout is a smooth function of the DMP parameters.
 
 Protocol (``jaxasm.sim.tasks.base``): ``ViaReachConfig``, ``load -> (MjModel, SceneModel)``,
 ``reset`` (the home keyframe through ``sim.reset``; ``home_state`` builds the same state with
@@ -34,7 +34,7 @@ import numpy as np
 
 from jaxasm import dmp, geometry
 from jaxasm.sim import _mjx
-from jaxasm.sim.env import SceneModel, SimState, home_mj_data, load_model
+from jaxasm.sim.env import SceneModel, SimState, home_mj_data, put_model
 from jaxasm.sim.env import reset as sim_reset
 from jaxasm.sim.rollout import RolloutConfig, cartesian_policy, policy_rollout
 from jaxasm.sim.scene import load_scene
@@ -108,12 +108,24 @@ def default_config() -> ViaReachConfig:
     return ViaReachConfig()
 
 
+BOTTLE_SHIFT = 0.5  # m to the arm's right (-y): out of every reach's way
+
+
 def load(config: ViaReachConfig):
-    """``(mj_model, SceneModel)`` of the pour scene (its 2 ms step: ``config.dt`` assumes it)."""
-    mj_model, model = load_model("pour")
+    """``(mj_model, SceneModel)`` of the pour scene (its 2 ms step: ``config.dt`` assumes it)
+    with the bottle's home pose moved ``BOTTLE_SHIFT`` to the right.
+
+    Modelling choice: at its place in the pour scene (8 cm beyond the fingertips) the reaches
+    that PI² and the first-order learner found knocked the bottle over (seen in
+    ``gradient_vs_pi2``'s rendered reach), which made this a contact task whose cost does not
+    see the contact; moved away, the reach is the free-space task the gradient checks need.
+    """
+    spec, mj_model = load_scene("pour")
     if mj_model.opt.timestep != 0.002:
         raise ValueError(f"the pour scene's timestep changed to {mj_model.opt.timestep}")
-    return mj_model, model
+    bottle = spec.object_qpos[spec.object_names.index("bottle")]
+    mj_model.key_qpos[spec.home_key, bottle + 1] -= BOTTLE_SHIFT
+    return mj_model, SceneModel(spec, put_model(mj_model))
 
 
 def reset(config: ViaReachConfig, model: SceneModel, key: jax.Array) -> SimState:
