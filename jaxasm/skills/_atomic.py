@@ -21,7 +21,8 @@ is not used for the swap.
 Only what this module wrote is ever deleted or replaced. An entry is ours when its name has the
 exact form this module generates (``v-<UTC time>-<8 hex digits>``, the same behind ``.tmp-``, or
 ``.CURRENT.tmp-<8 hex digits>``) *and* its content says so: a version or temporary directory
-holds the marker naming it (a temporary killed before its marker was written is still empty), a
+holds the marker naming it (a temporary killed before or while its marker was written is empty
+or holds only that marker, with a prefix of its name), a
 pointer holds nothing but a version name, the lock file is empty. Versions written before the
 marker existed are recognised by their ``skill.json`` / ``library.json``. A save into a
 directory holding anything else (a user's ``v-1/``, ``v-final/``, ``.tmp-notes``, a ``CURRENT``
@@ -124,11 +125,18 @@ def _ours(path: Path, entry: str) -> bool:
         name = entry[len(TMP_PREFIX) :]
         if _is_our_version(target, name):
             return True
-        # Killed between mkdir and writing the marker: still empty.
+        # Killed between mkdir and a complete marker: empty, or holding only the marker with a
+        # prefix of what this save was writing into it (possibly nothing).
         try:
-            return target.is_dir() and not target.is_symlink() and not os.listdir(target)
+            if not target.is_dir() or target.is_symlink():
+                return False
+            entries = os.listdir(target)
         except OSError:
             return False
+        if entries == [MARKER]:
+            text = _read_small(target / MARKER)
+            return text is not None and (name + "\n").encode().startswith(text)
+        return not entries
     return False
 
 

@@ -224,6 +224,24 @@ def test_our_debris_and_legacy_versions_are_still_cleaned(tmp_path):
     (killed / ".jaxasm-version").write_text(killed.name[len(".tmp-") :] + "\n")
     (killed / "skill.json").write_text("{")
     (path / ".CURRENT.tmp-0000abcd").write_text("")
+    # Killed while writing the marker itself: the file empty, or a prefix of the name (a kill
+    # right after the temporary appeared left this; the next save refused it as foreign).
+    for i, written in ((3, ""), (4, "v-2025")):
+        marker_only = path / f".tmp-v-20250101T00000000000{i}Z-0000000{i}"
+        marker_only.mkdir()
+        (marker_only / ".jaxasm-version").write_text(written)
     new = save_skill(path, _small_skill(2.0))
     assert sorted(os.listdir(path)) == sorted(["CURRENT", ".lock", new.name])
     assert float(load_skill(path).params.weights[0, 0]) == 2.0
+
+
+def test_a_temporary_whose_marker_names_another_version_is_refused(tmp_path):
+    """Only a marker that is a prefix of the temporary's own name (a kill mid-write) is ours."""
+    path = tmp_path / "s"
+    save_skill(path, _small_skill(1.0))
+    odd = path / ".tmp-v-20250101T000000000005Z-00000005"
+    odd.mkdir()
+    (odd / ".jaxasm-version").write_text("my notes")
+    with pytest.raises(ValueError, match="did not write"):
+        save_skill(path, _small_skill(2.0))
+    assert (odd / ".jaxasm-version").read_text() == "my notes"
