@@ -61,12 +61,21 @@ def save_rollouts(
     """
     from jaxasm.sim import render
 
-    reason = render.available()
-    if reason is not None:
-        entry = {"not_rendered": reason, "caption": caption}
-        log(f"{name}: not rendered ({reason})")
-        _record(args.dir, name, entry)
-        return entry
+    reason = render.available() or (None if clips else "no rollout to show in this run")
+    if reason is None:
+        try:
+            return _draw(args, task, clips, name, caption, n_frames, marks, cameras, fps)
+        except Exception as err:  # noqa: BLE001 - a picture must not cost the experiment
+            reason = f"rendering failed: {type(err).__name__}: {err}"
+    entry = {"not_rendered": reason, "caption": caption}
+    log(f"{name}: not rendered ({reason})")
+    _record(args.dir, name, entry)
+    return entry
+
+
+def _draw(args, task, clips, name, caption, n_frames, marks, cameras, fps) -> dict:
+    from jaxasm.sim import render
+
     start = time.perf_counter()
     drawn = []
     for label, clip in clips.items():
@@ -74,6 +83,8 @@ def save_rollouts(
         trace, index = clip if pair else (clip, None)
         if not hasattr(trace, "qpos"):
             trace = SimpleNamespace(qpos=trace)
+        if trace.qpos is None:
+            raise ValueError(f"the trace of clip {label!r} records no qpos")
         qpos = np.asarray(trace.qpos if index is None else trace.qpos[index])
         steps = render.frame_steps(len(qpos), n_frames)
         camera = (cameras or {}).get(label)

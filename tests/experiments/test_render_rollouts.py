@@ -66,3 +66,16 @@ def test_not_rendered_is_recorded_and_nothing_written(setup, monkeypatch):
     assert entry == {"not_rendered": "no OpenGL context: test", "caption": "a ball"}
     assert json.loads((args.dir / "renders.json").read_text()) == {"roll": entry}
     assert not list(args.dir.glob("*.gif")) and not list(args.dir.glob("*.png"))
+
+
+def test_nothing_to_show_or_a_failed_drawing_is_recorded_not_raised(setup):
+    """The experiment goes on: no clips (e.g. no failure to show), or an error while drawing
+    (here a trace without qpos), end as a "not rendered" entry that says why."""
+    args, task, trace = setup
+    entry = _render.save_rollouts(args, task, {}, "none", "nothing")
+    assert entry["not_rendered"] == "no rollout to show in this run"
+    if render.available() is None:
+        bad = tasks.Trace(None, None, None, None, None)
+        entry = _render.save_rollouts(args, task, {"a": bad}, "bad", "broken")
+        assert entry["not_rendered"].startswith("rendering failed: ValueError")
+    assert not list(args.dir.glob("*.gif"))
