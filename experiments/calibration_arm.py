@@ -54,7 +54,8 @@ QUICK = Settings(k=100, n_test=60)
 
 
 def observe(task, rng, q_m):
-    """Settle each posture [n, 7] (draws from ``rng``): plan, world, sensors [n, ...] (T = 1)."""
+    """Settle each posture [n, 7] (draws from ``rng``): plan, world, sensors [n, ...] and the
+    settled configurations qpos [n, nq] (T = 1)."""
     states = arm.sample_states(task.config, rng, len(q_m))
     traces = [
         task.rollout(task.model, jax.tree.map(lambda a, i=i: a[i], states), q)
@@ -62,7 +63,7 @@ def observe(task, rng, q_m):
     ]
     return tuple(
         jax.tree.map(lambda *a: np.stack(a)[:, 0], *parts)
-        for parts in zip(*((t.plan, t.world, t.sensors) for t in traces))
+        for parts in zip(*((t.plan, t.world, t.sensors, t.qpos) for t in traces))
     )
 
 
@@ -113,7 +114,7 @@ def main(argv=None):
     test_idx = rng.choice(rest, size=settings.n_test, replace=False)
     mount = gp.transform.exp_delta(jnp.asarray(task.config.mount_error))
 
-    plan, world, sensors = observe(task, rng, pool[train_idx])
+    plan, world, sensors, _ = observe(task, rng, pool[train_idx])
     detected = sensors.detected
     q_tr = pool[train_idx][detected]
     fk_tr, obs_tr = (jax.tree.map(lambda a: a[detected], t) for t in (plan.fk, sensors.marker))
@@ -123,7 +124,7 @@ def main(argv=None):
         f"<= {world.settle_steps.max()} ({int((~world.settled).sum())} cut off); "
         f"max link deflection {np.rad2deg(np.abs(defl_tr).max()):.2f} deg"
     )
-    plan, world, sensors = observe(task, rng, pool[test_idx])
+    plan, world, sensors, q_te = observe(task, rng, pool[test_idx])
     fk_te, obs_te, defl_te = plan.fk, sensors.marker, world.q - plan.q_m
 
     offset, info = gp.fit_fixed_transform(fk_tr, obs_tr, side="left")
@@ -155,8 +156,7 @@ def main(argv=None):
             + "  ".join(f"{c} {m:.2f}±{d:.2f}" for c, m, d in zip(COMPONENTS, s["mean"], s["std"]))
         )
     figure(args.dir, errors)
-    settled = np.tile(task.model.home, (min(8, n_te), 1))  # the neck stays at home
-    settled[:, task.model.arm_qpos] = world.q[: len(settled)]  # one frame per test posture
+    settled = q_te[:8]  # one frame per settled test posture
     save_rollouts(
         args,
         task,

@@ -70,11 +70,10 @@ def observe(task, rng, commands):
         task.rollout(task.model, jax.tree.map(lambda a, i=i: a[i], states), c)
         for i, c in enumerate(commands)
     ]
-    plan, world, sensors = (
+    plan, world, sensors, qpos = (
         jax.tree.map(lambda *a: np.stack(a)[:, 0], *parts)  # [n, ...] (T = 1)
-        for parts in zip(*((t.plan, t.world, t.sensors) for t in traces))
+        for parts in zip(*((t.plan, t.world, t.sensors, t.qpos) for t in traces))
     )
-    qpos = np.stack([t.qpos[0] for t in traces])
     return plan.link_fk, sensors.markers, sensors.visible, world.settle_steps, qpos
 
 
