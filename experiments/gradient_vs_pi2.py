@@ -1,30 +1,43 @@
-"""Gradients through MJX against PI² (issue 25): a smooth via-point reach and the pool stroke.
+"""Gradients through MJX against PI² (issue 25): a via-point reach, the pool stroke, the box flip.
 
-Smooth task (``via_reach``, the pour scene's arm reaching 15 cm past a via point, Cartesian DMP
-tracked by the operational-space controller of Eq. 5.6-5.7): PI² (Table 4.1, K noisy rollouts and
-the noiseless one per update) and the first-order learner of ``tasks.gradients`` (forward-mode
-gradient of the total cost through DMP, controller and MJX, Adam behind global-norm clipping)
-start from the same demonstration; both learning curves are the noiseless cost of the policy
-against the simulated rollouts used so far and against wall time (compilation excluded, reported
-apart). The gradient is checked against central differences along random directions
-(``grad_fd_rel_error``: median over directions of |AD - FD| / |FD|).
+Both learners start from the same policy with the same seeds: PI² (Table 4.1, K noisy rollouts
+and the noiseless one per update) and the first-order learner of ``tasks.gradients`` (forward-mode
+gradient of the total cost through DMP, controller and MJX, Adam behind global-norm clipping).
+Each learning curve is the noiseless cost of the policy against the simulated rollouts used so
+far and against wall time (compilation excluded, reported apart). Gradient checks compare the
+forward-mode directional derivative with central differences (``gradients.directional_check``)
+along random directions at several steps h, in multiples of the direction (so h = 1 is a step of
+one exploration std).
 
-Contact task (``pool``, Eq. 4.5): along random directions at the PI² exploration scale, the
-forward-mode directional derivative of the stroke's cost against central differences at several
-perturbed starting policies (seeds): ``grad_sign_agreement`` (fraction with the same sign),
-``grad_rel_spread`` (std / |mean| of the directional derivative along one fixed direction over
-the perturbed starts: the gradient's variance) and the fraction of exactly-zero gradients
-(Eq. 4.5 is constant while the ball misses the scan line). The stroke is the quick preset with
-a faster demonstrated stroke (0.4 s, 12 cm follow-through) so that the ball moves.
+* Smooth task (``via_reach``, the pour scene's arm reaching 15 cm past a via point, Cartesian DMP
+  tracked by the operational-space controller of Eq. 5.6-5.7): learning curves, and
+  ``grad_fd_rel_error`` (median over directions of |AD - FD| / |FD| at h = 1e-4, unit
+  directions).
+* Contact task (``pool``, Eq. 4.5, the quick preset): learning curves from a stroke that reaches
+  the scan line (the demonstrated stroke made faster: 0.4 s and 18 cm follow-through, a modelling
+  choice: from the thesis's demonstration, Fig. 4.10, the ball stops short, Eq. 4.5 is capped and
+  its gradient is exactly zero, so a gradient learner cannot start; 12 cm still stopped short), and
+  the checks at that stroke along directions drawn at PI²'s exploration std:
+  ``grad_sign_agreement`` (AD and FD of the same sign, FD at h = 1e-2, i.e. 1 % of an
+  exploration step), ``grad_fd_exact_fraction`` (|AD - FD| <= 1e-3 |AD| at h = 1e-6: AD is the
+  derivative of the simulated cost), ``grad_rel_spread`` (std / |mean| of AD along one direction
+  over starts perturbed by 2 % of the exploration std: the gradient's variance). Measured
+  (quick, CPU): AD exact at h = 1e-6 in 4 of 4 directions, FD 1-100x off at h >= 1e-4 and of
+  AD's sign in 2 of 4 at 1e-2; Adam 189 -> 160 in 4 rollouts, PI² 189 -> 4500 -> 380 in 36.
+* Full mode adds the box flip (Eq. 4.6-4.7, randomised environments, 2000 physics steps with the
+  box in contact): the same checks over ``flip_seeds`` environments (``flip_*`` keys). Measured on
+  the 2-core CPU (4 environments, float64): AD equals FD at h = 1e-6 in 2 of 4 directions; FD
+  is 300-3000x AD at h = 1e-4, 0.1-100x AD with its sign in 3 (2) of 4 directions at h = 1e-2
+  (1e-1): contact events dominate the cost at every scale PI² explores.
 
-Quick mode took 10 min on the loaded 2-core CPU VM (about 4 of them compiling five MJX
-programs; a forward-mode update of the reach carries 33 tangents); full mode is meant for a GPU.
+Quick mode (CPU) runs the reach and the pool; full mode (meant for a GPU) adds the box flip.
 Everything runs in float64 (``jax_enable_x64``) so that the differences are not float32 noise.
-Metrics: ``cost_pi2``, ``cost_grad`` (learning curves), ``rollouts_pi2``, ``rollouts_grad``
-(simulated rollouts per curve point; one gradient update simulates ``n_envs`` rollouts, and
-forward mode carries one tangent per parameter through each, 33 for the reach: about 33
-rollouts' arithmetic, which the wall-time curve shows), ``wall_pi2``, ``wall_grad``, ``compile_s``,
-``grad_fd_rel_error``, ``grad_sign_agreement``, ``grad_rel_spread``, ``grad_zero_fraction``.
+Metrics: ``cost_pi2``, ``cost_grad``, ``rollouts_pi2``, ``rollouts_grad``, ``wall_pi2``,
+``wall_grad`` (the reach; ``pool_*`` the same for the pool; one gradient update simulates
+``n_envs`` rollouts, and forward mode carries one tangent per parameter through each, 33 for the
+reach and 55 for the pool: that many rollouts' arithmetic, which the wall-time curve shows),
+``grad_norm_pool`` (per update; 0 where the stroke misses the line), ``compile_s``,
+``grad_fd_rel_error``, ``grad_sign_agreement``, ``grad_fd_exact_fraction``, ``grad_rel_spread``.
 """
 
 from __future__ import annotations
@@ -45,9 +58,10 @@ from experiments._common import log, parse_args, pyplot, save_figure, write_metr
 from experiments._render import render_policies  # noqa: E402
 from jaxasm import pi2  # noqa: E402
 from jaxasm.sim import tasks  # noqa: E402
-from jaxasm.sim.tasks import gradients, pool, via_reach  # noqa: E402
+from jaxasm.sim.tasks import box_flip, gradients, pool, via_reach  # noqa: E402
 
 FAST = {"xla_backend_optimization_level": 0}
+START_NOISE = 0.02  # perturbed starts of the spread, fraction of the exploration std
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,239 +74,219 @@ class Settings:
     grad_updates: int = 20
     learning_rate: float = 0.01  # Adam's initial step, decayed by lr_decay per update
     lr_decay: float = 0.8  # without it Adam at 0.01 overshot after update 4 (0.26 -> 3.6)
-    n_envs: int = 1  # the reach's scene is not randomised: one environment per gradient
+    n_envs: int = 1  # neither the reach's nor the pool's scene is randomised
     noise_std: float = 0.15
-    n_directions: int = 8  # FD checks on the reach
+    n_directions: int = 8  # checks per task
     fd_step: float = 1e-4
-    pool_seeds: int = 8
     pool_steps: int = 275  # quick preset: 2.2 s at 8 ms
-    pool_fd_step: float = 1e-3
-    pool_start_noise: float = 0.02  # perturbed starts, fraction of the exploration std
+    pool_follow_through: float = 0.18
+    pool_updates: int = 12
+    pool_learning_rate: float = 0.003
+    check_steps: tuple = (1e-1, 1e-2, 1e-4, 1e-6)  # h of the contact checks
+    flip_seeds: int = 8  # full mode only (0: no box flip)
     fast_compile: bool = True
 
 
-QUICK = Settings(
-    reach_steps=100, reach_duration=0.4, pi2_updates=8, grad_updates=8, n_directions=4, pool_seeds=4
-)
+QUICK = Settings(reach_steps=100, reach_duration=0.4, pi2_updates=8, grad_updates=8,
+                 n_directions=4, pool_updates=4, flip_seeds=0)  # fmt: skip
 
 
-def compile_(fn, *args, fast=True):
-    t = time.perf_counter()
-    out = jax.jit(fn).lower(*args).compile(FAST if fast else None)
-    return out, time.perf_counter() - t
-
-
-def random_direction(key, params, std):
-    """A DMPParams direction on weights and goal, N(0, std^2) per entry (start, tau held)."""
-    k_w, k_g = jax.random.split(key)
-    zero = jax.tree.map(jnp.zeros_like, params)
-    return zero._replace(
-        weights=std * jax.random.normal(k_w, params.weights.shape, params.weights.dtype),
-        goal=std * jax.random.normal(k_g, params.goal.shape, params.goal.dtype),
+def demonstration(task):
+    """The task's demonstrated policy in float64 (a float32 one would lose the FD steps)."""
+    return jax.tree.map(
+        lambda x: jnp.asarray(x, jnp.float64), task.demonstration(task.model).params
     )
-
-
-def direction_checks(fn, bases, directions, h, fast):
-    """(AD [S, ...], FD [S, ...], compile s): jvp and central differences of ``fn(params)``
-    (an array) along ``directions`` at ``bases`` (leading [S] axes)."""
-
-    def jvp(p, v):
-        return jax.jvp(fn, (p,), (v,))[1]
-
-    jvp_c, t1 = compile_(jax.vmap(jvp), bases, directions, fast=fast)
-    plus = jax.tree.map(lambda p, v: p + h * v, bases, directions)
-    minus = jax.tree.map(lambda p, v: p - h * v, bases, directions)
-    both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), plus, minus)
-    j_c, t2 = compile_(jax.vmap(fn), both, fast=fast)
-    ad = np.asarray(jvp_c(bases, directions))
-    values = np.asarray(j_c(both))
-    s = ad.shape[0]
-    return ad, (values[:s] - values[s:]) / (2 * h), t1 + t2
 
 
 def learn(lrn, params, n_updates, key, rollouts_per_update, fast):
     """Noiseless cost per update (the policy before it, then the final one), rollouts, wall s,
-    compile s and the final learner state."""
+    gradient norms (first-order learner), compile s and the final learner state."""
     state = lrn.init(params)
     t = time.perf_counter()
     update = lrn.update.lower(state, key).compile(FAST if fast else None)
     compile_s = time.perf_counter() - t
-    cost, rollouts, wall = [], [], []
+    cost, wall, norm = [], [], []
     t0 = time.perf_counter()
-    for i in range(n_updates + 1):
+    for _ in range(n_updates + 1):
         key, sub = jax.random.split(key)
         new, info = update(state, sub)
         cost.append(float(info.noiseless_cost))
+        norm.append(float(getattr(info, "grad_norm", np.nan)))
         jax.block_until_ready(new)
-        rollouts.append(i * rollouts_per_update)
         wall.append(time.perf_counter() - t0)
         state = new
-    return np.array(cost), np.array(rollouts), np.array(wall), compile_s, state
+    rollouts = np.arange(n_updates + 1) * rollouts_per_update
+    return dict(cost=np.array(cost), rollouts=rollouts, wall=np.array(wall),
+                grad_norm=np.array(norm), compile_s=compile_s, state=state)  # fmt: skip
 
 
-def smooth(args, st: Settings) -> dict:
-    task = tasks.load(
-        "via_reach",
-        n_steps=st.reach_steps,
-        n_basis=st.n_basis,
-        duration=st.reach_duration,
-        t_via=st.reach_duration / 2,
-    )
-    state = via_reach.home_state(task.mj_model, task.model)
-    params = task.demonstration(task.model).params
-    key = jax.random.key(args.seed)
-    cfg = task.config
-    config = pi2.PI2Config(
-        cfg.dmp_config,
-        cfg.n_steps,
-        cfg.dt,
-        n_rollouts=st.n_rollouts,
-        noise_std=(st.noise_std,) * 3,
-        noise_decay=0.9,
-    )
-    log(f"via_reach: PI2 {st.pi2_updates} x {st.n_rollouts} rollouts, {cfg.n_steps} steps")
+def compare(name, task, state, params, config, opt, st, key, updates):
+    """PI² (``config``) and the first-order learner (``opt``) from ``params``: two ``learn``s."""
+    log(f"{name}: PI2 {updates} x {config.n_rollouts} rollouts, {task.config.n_steps} steps")
     pi2_lrn = pi2.learner(config, tasks.pi2_rollouts(task, state=state), noiseless=True)
-    c_pi2, r_pi2, w_pi2, comp_pi2, s_pi2 = learn(
-        pi2_lrn, params, st.pi2_updates, key, st.n_rollouts + 1, st.fast_compile
+    a = learn(pi2_lrn, params, updates, key, config.n_rollouts + 1, st.fast_compile)
+    log(f"{name} PI2 cost {a['cost'][0]:.4g} -> {a['cost'][-1]:.4g} "
+        f"(compile {a['compile_s']:.0f} s)")  # fmt: skip
+    grad_lrn = gradients.learner(task, opt, n_envs=st.n_envs, state=state)
+    b = learn(grad_lrn, params, updates, key, st.n_envs, st.fast_compile)
+    log(f"{name} gradient cost {b['cost'][0]:.4g} -> {b['cost'][-1]:.4g} "
+        f"(compile {b['compile_s']:.0f} s)")  # fmt: skip
+    return a, b
+
+
+def checks(task, states, params, std, key, n, steps, fast, batched=False):
+    """AD [n] and FD [n, H] of ``n`` random directions (std ``std``) at ``params`` from ``states``
+    (leaves [n] if ``batched``, else one state), then AD [n] along direction 0 at ``n`` starts
+    perturbed by ``START_NOISE`` of ``std``, in one program: (ad, fd, ad_fixed, compile s)."""
+    k_dir, k_start = jax.random.split(key)
+    dirs = jax.vmap(lambda k: gradients.random_direction(k, params, std))(
+        jax.random.split(k_dir, n)
     )
-    log(f"PI2 cost {c_pi2[0]:.3g} -> {c_pi2[-1]:.3g} (compile {comp_pi2:.0f} s)")
+    moves = jax.vmap(
+        lambda k: gradients.random_direction(k, params, START_NOISE * jnp.asarray(std))
+    )(jax.random.split(k_start, n))
+    bases = jax.tree.map(lambda p, m: jnp.concatenate([jnp.broadcast_to(p, m.shape), p + m]),
+                         params, moves)  # fmt: skip
+    both = jax.tree.map(lambda d: jnp.concatenate([d, jnp.broadcast_to(d[0], d.shape)]), dirs)
+    if batched:
+        states = jax.tree.map(lambda x: jnp.concatenate([x, x]), states)
+
+    def one(s, p, v):
+        return gradients.directional_check(task, task.model, s, p, v, jnp.asarray(steps))
+
+    fn = jax.vmap(one, in_axes=(0 if batched else None, 0, 0))
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(states, bases, both).compile(FAST if fast else None)
+    comp = time.perf_counter() - t
+    ad, fd = (np.asarray(x) for x in compiled(states, bases, both))
+    return ad[:n], fd[:n], ad[n:], comp
+
+
+def summary(ad, fd, ad_fixed, steps) -> dict:
+    """Sign agreement (FD at h = 1e-2), exact fraction (h = 1e-6), spread along direction 0."""
+    steps = list(steps)
+    fd_sign, fd_exact = fd[:, steps.index(1e-2)], fd[:, steps.index(1e-6)]
+    nonzero = (ad != 0) | (fd_sign != 0)
+    mean = abs(np.mean(ad_fixed))
+    return dict(
+        sign_agreement=float(np.mean(np.sign(ad) == np.sign(fd_sign))) if nonzero.any() else None,
+        exact_fraction=float(np.mean(np.abs(ad - fd_exact) <= 1e-3 * np.abs(ad))),
+        zero_fraction=float(1 - nonzero.mean()),
+        rel_spread=float(np.std(ad_fixed) / mean) if mean > 0 else None,
+        ad=ad, fd=fd, ad_fixed_direction=ad_fixed, steps=steps,
+    )  # fmt: skip
+
+
+def reach(args, st: Settings, key) -> dict:
+    task = tasks.load("via_reach", n_steps=st.reach_steps, n_basis=st.n_basis,
+                      duration=st.reach_duration, t_via=st.reach_duration / 2)  # fmt: skip
+    state = via_reach.home_state(task.mj_model, task.model)
+    params = demonstration(task)
+    cfg = task.config
+    config = pi2.PI2Config(cfg.dmp_config, cfg.n_steps, cfg.dt, n_rollouts=st.n_rollouts,
+                           noise_std=(st.noise_std,) * 3, noise_decay=0.9)  # fmt: skip
     schedule = optax.exponential_decay(st.learning_rate, 1, st.lr_decay)
     opt = optax.chain(optax.clip_by_global_norm(100.0), optax.adam(schedule))
-    grad_lrn = gradients.learner(task, opt, n_envs=st.n_envs, state=state)
-    c_g, r_g, w_g, comp_g, s_g = learn(
-        grad_lrn, params, st.grad_updates, key, st.n_envs, st.fast_compile
-    )
-    log(f"gradient cost {c_g[0]:.3g} -> {c_g[-1]:.3g} (compile {comp_g:.0f} s)")
-    policies = {"initial": params, "PI2": s_pi2.params, "gradient (Adam)": s_g.params}
+    a, b = compare("via_reach", task, state, params, config, opt, st, key, st.pi2_updates)
+    policies = {"initial": params, "PI2": a["state"].params, "gradient (Adam)": b["state"].params}
     render_policies(args, task, state, policies, "reach", "the via-point reach before learning, "
                     "after PI2 and after the first-order learner (same start)")  # fmt: skip
-
-    keys = jax.random.split(jax.random.fold_in(key, 1), st.n_directions)
-    dirs = jax.vmap(lambda k: random_direction(k, params, 1.0))(keys)
-    bases = jax.tree.map(lambda x: jnp.broadcast_to(x, (st.n_directions, *jnp.shape(x))), params)
-
-    def j(p):
-        return gradients.total_cost(task, task.model, state, p)[0]
-
-    ad, fd, comp_fd = direction_checks(j, bases, dirs, st.fd_step, st.fast_compile)
-    rel = np.abs(ad - fd) / np.maximum(np.abs(fd), 1e-12)
+    ad, fd, _, comp = checks(task, state, params, 1.0, jax.random.fold_in(key, 1),
+                             st.n_directions, (st.fd_step,), st.fast_compile)  # fmt: skip
+    rel = np.abs(ad - fd[:, 0]) / np.maximum(np.abs(fd[:, 0]), 1e-12)
     log(f"reach AD vs FD along {st.n_directions} directions: median rel error {np.median(rel):.2e}")
     return dict(
-        cost_pi2=c_pi2,
-        cost_grad=c_g,
-        rollouts_pi2=r_pi2,
-        rollouts_grad=r_g,
-        wall_pi2=w_pi2,
-        wall_grad=w_g,
-        compile_s={"pi2": comp_pi2, "grad": comp_g, "fd_check": comp_fd},
-        grad_fd_rel_error=float(np.median(rel)),
-        grad_fd_rel_error_max=float(np.max(rel)),
-        reach_ad=ad,
-        reach_fd=fd,
-    )
+        cost_pi2=a["cost"], cost_grad=b["cost"], rollouts_pi2=a["rollouts"],
+        rollouts_grad=b["rollouts"], wall_pi2=a["wall"], wall_grad=b["wall"],
+        compile_s={"pi2": a["compile_s"], "grad": b["compile_s"], "fd_check": comp},
+        grad_fd_rel_error=float(np.median(rel)), grad_fd_rel_error_max=float(np.max(rel)),
+        reach_ad=ad, reach_fd=fd[:, 0],
+    )  # fmt: skip
 
 
-def contact(args, st: Settings) -> dict:
-    cfg = dataclasses.replace(
-        pool.quick_config(), n_steps=st.pool_steps, stroke_duration=0.4, follow_through=0.12
-    )
+def stroke(args, st: Settings, key) -> dict:
+    cfg = dataclasses.replace(pool.quick_config(), n_steps=st.pool_steps, stroke_duration=0.4,
+                              follow_through=st.pool_follow_through)  # fmt: skip
     task = tasks.load("pool", cfg)
     state = jax.jit(task.reset)(task.model, jax.random.key(0))
-    params = task.demonstration(task.model).params
-    std = float(np.mean(pool.THESIS_NOISE_STD))
-    s = st.pool_seeds
-    key = jax.random.fold_in(jax.random.key(args.seed), 2)
-    k_base, k_dir = jax.random.split(key)
-    starts = jax.vmap(lambda k: random_direction(k, params, st.pool_start_noise * std))(
-        jax.random.split(k_base, s)
-    )
-    bases = jax.tree.map(lambda p, d: p + d, params, starts)
-    dirs = jax.vmap(lambda k: random_direction(k, params, std))(jax.random.split(k_dir, s))
-    fixed = jax.tree.map(lambda d: jnp.broadcast_to(d[0], d.shape), dirs)
-    # One program for both: the random directions, then the first direction at every start.
-    all_bases = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), bases, bases)
-    all_dirs = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), dirs, fixed)
-    log(f"pool: forward-mode vs central differences at {s} perturbed strokes")
-
-    def j_and_travel(p):
-        """Eq. (4.5) and, continuous through the impact, the ball's final x on the table (m)."""
-        trace = task.rollout(task.model, state, p)
-        costs, _ = task.cost(task.model, trace)
-        return jnp.stack([jnp.sum(costs), trace.world.ball[-1, 0]])
-
-    ad, fd, comp = direction_checks(
-        j_and_travel, all_bases, all_dirs, st.pool_fd_step, st.fast_compile
-    )
-    demo = jax.jit(lambda p: task.outcome(task.model, task.rollout(task.model, state, p)))(params)
-    out = {}
-    for i, name in enumerate(("cost", "travel")):
-        ad_r, fd_r, ad_fixed = ad[:s, i], fd[:s, i], ad[s:, i]
-        nonzero = (ad_r != 0) | (fd_r != 0)
-        agree = np.sign(ad_r) == np.sign(fd_r)
-        mean = abs(np.mean(ad_fixed))
-        out[name] = dict(
-            sign_agreement=float(agree[nonzero].mean()) if nonzero.any() else None,
-            zero_fraction=float(1 - nonzero.mean()),
-            rel_spread=float(np.std(ad_fixed) / mean) if mean > 0 else None,
-            rel_error=np.abs(ad_r - fd_r) / np.maximum(np.abs(fd_r), 1e-12),
-            ad=ad_r,
-            fd=fd_r,
-            ad_fixed_direction=ad_fixed,
-        )
-        log(
-            f"pool {name}: sign agreement {out[name]['sign_agreement']}, zero gradients "
-            f"{out[name]['zero_fraction']:.2f}, spread along one direction "
-            f"{out[name]['rel_spread']}"
-        )
+    params = demonstration(task)
+    schedule = optax.exponential_decay(st.pool_learning_rate, 1, st.lr_decay)
+    opt = optax.chain(optax.clip_by_global_norm(100.0), optax.adam(schedule))
+    config = pool.pi2_config(cfg, st.n_rollouts)
+    a, b = compare("pool", task, state, params, config, opt, st, key, st.pool_updates)
+    render_policies(args, task, state, {"PI2": a["state"].params, "gradient (Adam)":
+                    b["state"].params}, "stroke", "the pool stroke after PI2 and after the "
+                    "first-order learner (same start)")  # fmt: skip
+    std = jnp.asarray(pool.THESIS_NOISE_STD)
+    ad, fd, ad_fixed, _ = checks(task, state, params, std, jax.random.fold_in(key, 2),
+                                 st.n_directions, st.check_steps, st.fast_compile)  # fmt: skip
+    out = summary(ad, fd, ad_fixed, st.check_steps)
+    log(f"pool: sign agreement {out['sign_agreement']}, exact {out['exact_fraction']}, "
+        f"spread {out['rel_spread']}")  # fmt: skip
     return dict(
-        grad_sign_agreement=out["cost"]["sign_agreement"],
-        grad_zero_fraction=out["cost"]["zero_fraction"],
-        grad_rel_spread=out["cost"]["rel_spread"],
-        travel_sign_agreement=out["travel"]["sign_agreement"],
-        travel_rel_spread=out["travel"]["rel_spread"],
-        pool=out,
-        pool_demo={
-            "reached": bool(demo.reached),
-            "launch_speed": float(demo.launch_speed),
-            "closest": float(demo.closest),
-            "phi_T": float(demo.phi_T),
-        },
-        pool_compile_s=comp,
-    )
+        pool_cost_pi2=a["cost"], pool_cost_grad=b["cost"], pool_rollouts_pi2=a["rollouts"],
+        pool_rollouts_grad=b["rollouts"], pool_wall_pi2=a["wall"], pool_wall_grad=b["wall"],
+        grad_norm_pool=b["grad_norm"],
+        pool_compile_s={"pi2": a["compile_s"], "grad": b["compile_s"]},
+        grad_sign_agreement=out["sign_agreement"], grad_fd_exact_fraction=out["exact_fraction"],
+        grad_rel_spread=out["rel_spread"], grad_zero_fraction=out["zero_fraction"], pool=out,
+    )  # fmt: skip
+
+
+def flip(st: Settings, key) -> dict:
+    task = tasks.load("box_flip")
+    params = demonstration(task)
+    # Box pose noise per environment, nominal friction and mass (one model for all).
+    _, _, states = tasks.batch_environments(task, task.model, jax.random.fold_in(key, 3),
+                                            st.flip_seeds, randomize=False)  # fmt: skip
+    std = jnp.asarray(box_flip.exploration_std())
+    ad, fd, ad_fixed, comp = checks(task, states, params, std, key, st.flip_seeds,
+                                    st.check_steps, st.fast_compile, batched=True)  # fmt: skip
+    out = summary(ad, fd, ad_fixed, st.check_steps)
+    log(f"box flip: sign agreement {out['sign_agreement']}, exact {out['exact_fraction']}")
+    return dict(flip_sign_agreement=out["sign_agreement"], flip=out, flip_compile_s=comp,
+                flip_fd_exact_fraction=out["exact_fraction"],
+                flip_rel_spread=out["rel_spread"])  # fmt: skip
 
 
 def main(argv=None):
     args = parse_args("gradient_vs_pi2", __doc__.splitlines()[0], argv)
     jax.config.update("jax_enable_x64", True)  # the finite differences need float64
     st = QUICK if args.quick else Settings()
+    key = jax.random.key(args.seed)
     t0 = time.perf_counter()
-    metrics = smooth(args, st)
-    metrics.update(contact(args, st))
-    metrics["total_s"] = time.perf_counter() - t0
-    metrics["settings"] = dataclasses.asdict(st)
-    metrics["backend"] = jax.default_backend()
+    m = reach(args, st, key)
+    m.update(stroke(args, st, jax.random.fold_in(key, 1)))
+    if st.flip_seeds:
+        m.update(flip(st, jax.random.fold_in(key, 2)))
+    m.update(total_s=time.perf_counter() - t0, settings=dataclasses.asdict(st),
+             backend=jax.default_backend())  # fmt: skip
 
     plt = pyplot()
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
-    for c, r, w, name in (
-        (metrics["cost_pi2"], metrics["rollouts_pi2"], metrics["wall_pi2"], "PI2"),
-        (metrics["cost_grad"], metrics["rollouts_grad"], metrics["wall_grad"], "gradient (Adam)"),
-    ):
-        ax[0].semilogy(r, c, "o-", label=name)
-        ax[1].semilogy(w, c, "o-", label=name)
-    ax[0].set(xlabel="simulated rollouts", ylabel="noiseless cost", title="via_reach")
-    ax[1].set(xlabel="wall time after compilation [s]", ylabel="noiseless cost", title="via_reach")
-    ax[0].legend()
-    ad, fd = metrics["pool"]["travel"]["ad"], metrics["pool"]["travel"]["fd"]
-    ax[2].plot(fd, ad, "ko")
-    lim = max(np.max(np.abs(fd)), np.max(np.abs(ad)), 1e-12)
-    ax[2].plot([-lim, lim], [-lim, lim], "k:")
-    ax[2].set(
-        xlabel="central difference", ylabel="forward mode", title="pool: d(ball travel) along v"
-    )
+    fig, ax = plt.subplots(2, 3, figsize=(15, 8))
+    for row, (pre, title) in enumerate((("", "via_reach"), ("pool_", "pool"))):
+        for name, label in (("pi2", "PI2"), ("grad", "gradient (Adam)")):
+            c = m[f"{pre}cost_{name}"]
+            ax[row, 0].semilogy(m[f"{pre}rollouts_{name}"], c, "o-", label=label)
+            ax[row, 1].semilogy(m[f"{pre}wall_{name}"], c, "o-", label=label)
+        ax[row, 0].set(xlabel="simulated rollouts", ylabel="noiseless cost", title=title)
+        ax[row, 1].set(xlabel="wall time after compilation [s]", ylabel="noiseless cost")
+        ax[row, 0].legend()
+    for row, name in enumerate(("pool", "flip")):
+        if name not in m:
+            ax[row, 2].set_axis_off()
+            continue
+        out = m[name]
+        err = np.abs(out["fd"] - out["ad"][:, None]) / np.maximum(
+            np.abs(out["ad"][:, None]), 1e-300
+        )
+        ax[row, 2].loglog(out["steps"], err.T, "o-")
+        ax[row, 2].set(xlabel="FD step h [exploration std]", ylabel="|FD - AD| / |AD|",
+                       title=f"{name}: central differences against forward mode")  # fmt: skip
+    fig.tight_layout()
     save_figure(fig, args.dir, "gradient_vs_pi2.png")
-    write_metrics(args.dir, metrics)
-    return metrics
+    write_metrics(args.dir, m)
+    return m
 
 
 if __name__ == "__main__":

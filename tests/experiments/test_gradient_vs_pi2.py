@@ -24,7 +24,16 @@ def check_metrics(metrics: dict) -> None:
     assert len(metrics["rollouts_grad"]) == len(metrics["cost_grad"])
     # Forward mode through the smooth reach agrees with central differences (float64).
     assert metrics["grad_fd_rel_error"] < 1e-2
-    assert "grad_sign_agreement" in metrics and "grad_zero_fraction" in metrics
+    # The contact task: both learners start from the same reaching stroke (finite cost below
+    # the 4500 of a ball that stops short), and its checks are fractions of the directions.
+    assert metrics["pool_cost_pi2"][0] == pytest.approx(metrics["pool_cost_grad"][0], rel=1e-9)
+    assert metrics["pool_cost_grad"][0] < 4500
+    assert all(math.isfinite(c) for c in metrics["pool_cost_grad"] + metrics["pool_cost_pi2"])
+    assert len(metrics["pool_rollouts_grad"]) == len(metrics["pool_cost_grad"])
+    for key in ("grad_sign_agreement", "grad_fd_exact_fraction", "grad_zero_fraction"):
+        assert 0.0 <= metrics[key] <= 1.0, key
+    # AD is the derivative of the simulated cost: central differences at h = 1e-6 find it.
+    assert metrics["grad_fd_exact_fraction"] >= 0.5
 
 
 @pytest.mark.slow
@@ -36,4 +45,5 @@ def test_gradient_vs_pi2_quick_run(tmp_path):
     out = tmp_path / "gradient_vs_pi2"
     check_metrics(json.loads((out / "metrics.json").read_text()))
     assert (out / "gradient_vs_pi2.png").exists()
-    assert json.loads((out / "renders.json").read_text())["reach"]
+    renders = json.loads((out / "renders.json").read_text())
+    assert renders["reach"] and renders["stroke"]

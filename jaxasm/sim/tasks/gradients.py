@@ -30,15 +30,20 @@ Two ways to differentiate (``mode``), measured on MuJoCo 4.0.1 / MJX with jax 0.
   data-dependent stop, and MJX's solver only skips it when ``opt.iterations == 1`` (its line
   search is already a fixed-length scan), so the model is switched to one Newton iteration
   (``reverse_mode_model``; warm-started, it moved the via-point reach's hand by < 1e-7 m over
-  20 steps). On the arm scenes compiling it took 2.5-5 min on a 2-core CPU even for 2-20 steps, and
-  at 20 steps the gradient of the via-point reach came out non-finite in float32 and in float64
-  (so not an overflow; the source is not located yet, forward mode is finite); use it for small
-  models (tests/sim/tasks/test_gradients.py checks it against forward mode on a toy).
+  20 steps). Through the arm scenes it used to return NaN: MJX's cylinder-SDF gradient takes
+  ``sqrt(0)`` in a branch it discards, which reverse mode turns into 0 * inf for every hand
+  capsule near the pour's bottle; jaxasm's MJX wrappers (``sim/_mjx.py``) repair it on import
+  (``cylinder_grad_fixed``). With it the via-point reach with the bottle at its place (20
+  steps, float64) gives the forward-mode gradient to 1e-13 relative. Compiling it took 2.5-6 min
+  on a 2-core CPU even for 2-20 steps (forward mode: 1.5 min), so forward mode stays the default.
 
 Per task, measured (README's status table has the numbers): the free-space ``via_reach`` is
 differentiable in practice; the pool stroke's Eq. (4.5) has an exactly zero gradient wherever the
-ball misses the scan line (its cost is capped there), and through the impact forward mode gets the
-sign of central differences right but not the magnitude.
+ball misses the scan line (its cost is capped there); where it reaches the line, and in the box
+flip, forward mode is the exact derivative of the simulated cost (central differences at tiny
+steps find it), but the cost is so rough at the scale of any exploration step that the derivative
+often does not even give the sign of the cost change (``random_direction`` and
+``directional_check`` make that measurement for any task).
 
 Invalid rollouts (diverged, non-finite cost) get a zero gradient and are left out of the mean;
 a non-finite gradient of a valid rollout is reported (``finite``) and zeroed the same way.
@@ -101,14 +106,19 @@ def check_task(task: Task, params=None, *, wrt=("weights", "goal"), mode: str = 
         )
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if isinstance(wrt, str) or not wrt or any(f not in FIELDS for f in wrt):
-        raise ValueError(f"wrt must be a non-empty tuple of fields among {FIELDS}, got {wrt!r}")
+    check_wrt(wrt)
     if params is not None and not dmp_parts(params):
         raise ValueError(
             f"params must be dmp.DMPParams or a policy pytree holding some (task {task.name!r} "
             f"got {type(params).__name__} without any): gradients are taken with respect to "
             "DMP weights, goal and tau"
         )
+
+
+def check_wrt(wrt) -> None:
+    """Raise ``ValueError`` unless ``wrt`` is a non-empty tuple of ``FIELDS``."""
+    if isinstance(wrt, str) or not wrt or any(f not in FIELDS for f in wrt):
+        raise ValueError(f"wrt must be a non-empty tuple of fields among {FIELDS}, got {wrt!r}")
 
 
 def _is_dmp(x) -> bool:
@@ -434,6 +444,38 @@ def learner(
     return GradientLearner(init=init, update=jax.jit(update) if jit else update)
 
 
+def random_direction(key: jax.Array, params: DMPParams, std=1.0, *, wrt=("weights", "goal")):
+    """A random direction shaped like ``params``: N(0, std^2) in the ``wrt`` fields, 0 elsewhere.
+
+    Args:
+        key: PRNG key.
+        params: one ``DMPParams`` (its dtypes are kept).
+        std: scalar, or [n_dims] per DMP dimension (e.g. PI²'s exploration std: a weight row
+            and the goal of dimension i get ``std[i]``).
+        wrt: fields to perturb, among ``weights``, ``goal``, ``tau``.
+
+    Returns:
+        ``DMPParams``: the direction ``v`` of ``directional_check``.
+    """
+    check_wrt(wrt)
+    if not isinstance(params, DMPParams):
+        raise ValueError(f"params must be dmp.DMPParams, got {type(params).__name__}")
+    n_dims = params.goal.shape[-1]
+    std = jnp.asarray(std)
+    if std.ndim > 1 or std.shape not in ((), (n_dims,)):
+        raise ValueError(f"std must be a scalar or [{n_dims}] (one per DMP dimension), got shape "
+                         f"{std.shape}")  # fmt: skip
+    keys = dict(zip(FIELDS, jax.random.split(key, len(FIELDS))))
+    row = std if std.ndim == 0 else std[:, None]
+    scale = {"weights": row, "goal": std, "tau": jnp.mean(std)}
+    out = {}
+    for f in FIELDS:
+        x = getattr(params, f)
+        noise = jax.random.normal(keys[f], jnp.shape(x), jnp.result_type(x))
+        out[f] = (scale[f] * noise).astype(jnp.result_type(x)) if f in wrt else jnp.zeros_like(x)
+    return params._replace(**out)
+
+
 def directional_check(
     task: Task,
     model,
@@ -444,15 +486,24 @@ def directional_check(
 ) -> tuple[jax.Array, jax.Array]:
     """``(dJ/dtheta . v by forward mode, central difference (J(theta+hv) - J(theta-hv)) / 2h)``.
 
-    Pure (jit it); the two numbers a finite-difference gradient check compares, along one
-    direction ``v`` = ``direction`` (shaped like ``params``) with step ``h`` = ``step``.
+    Pure (jit it, vmap it over states or directions); the two numbers a finite-difference
+    gradient check compares, along one direction ``v`` = ``direction`` (shaped like ``params``,
+    cast to its dtypes; ``random_direction`` draws one) with step ``h`` = ``step``. ``step``
+    may be an array [H] of steps: the difference is then [H], one per step (a step study: on a
+    contact task the difference converges to the derivative only below the scale of the
+    contact events, ``experiments/gradient_vs_pi2``).
     """
     check_task(task, params)
+    direction = jax.tree.map(lambda v, p: jnp.asarray(v, jnp.result_type(p)), direction, params)
 
     def j(p):
         return total_cost(task, model, state, p)[0]
 
+    def central(h):
+        plus = jax.tree.map(lambda p, v: p + h * v, params, direction)
+        minus = jax.tree.map(lambda p, v: p - h * v, params, direction)
+        return (j(plus) - j(minus)) / (2 * h)
+
     _, dj = jax.jvp(j, (params,), (direction,))
-    plus = jax.tree.map(lambda p, v: p + step * v, params, direction)
-    minus = jax.tree.map(lambda p, v: p - step * v, params, direction)
-    return dj, (j(plus) - j(minus)) / (2 * step)
+    step = jnp.asarray(step, jnp.result_type(dmp_parts(params)[0].goal))
+    return dj, central(step) if step.ndim == 0 else jax.vmap(central)(step)

@@ -236,14 +236,62 @@ def test_a_policy_holding_dmps_is_differentiated_in_its_dmp_fields():
     policy = ToyPolicy(params, jnp.ones(()))
     state = plain.reset(plain.model, jax.random.key(0))
 
+    v = gradients.random_direction(jax.random.key(1), params)
+    direction = ToyPolicy(v, jnp.zeros(()))
+
     def both(policy, params):
         g = gradients.value_and_grad(task)(task.model, state, policy)
-        return g, gradients.value_and_grad(plain)(plain.model, state, params)
+        check = gradients.directional_check(task, task.model, state, policy, direction, 1e-3)
+        return g, gradients.value_and_grad(plain)(plain.model, state, params), check
 
-    g, want = jax.jit(both).lower(policy, params).compile(FAST_COMPILE)(policy, params)
+    g, want, (ad, _) = jax.jit(both).lower(policy, params).compile(FAST_COMPILE)(policy, params)
     assert float(g.grad.stiffness) == 0.0
     chex.assert_trees_all_close(g.grad.motion, want.grad, rtol=1e-6)
+    dot = jnp.sum(want.grad.weights * v.weights) + jnp.sum(want.grad.goal * v.goal)
+    np.testing.assert_allclose(float(ad), float(dot), rtol=1e-5)  # the jvp of the policy
     assert float(jnp.abs(want.grad.weights).max()) > 0
+
+
+def test_random_direction_scales_each_dimension_and_leaves_other_fields_zero():
+    params = dmp.DMPParams(
+        jnp.zeros((2, 400)), jnp.zeros(2), jnp.zeros(2), jnp.asarray(1.0, jnp.float32)
+    )
+    v = gradients.random_direction(jax.random.key(0), params, jnp.array([0.1, 2.0]))
+    np.testing.assert_array_equal(np.asarray(v.start), 0.0)
+    np.testing.assert_array_equal(np.asarray(v.tau), 0.0)
+    # 400 draws per row: the sample std is within 4 standard errors (14 %) of the asked one.
+    np.testing.assert_allclose(np.std(np.asarray(v.weights), axis=1), [0.1, 2.0], rtol=0.15)
+    np.testing.assert_allclose(np.abs(np.asarray(v.goal)) > 0, True)
+    assert v.weights.dtype == params.weights.dtype
+    w = gradients.random_direction(jax.random.key(0), params, 0.5, wrt=("tau",))
+    assert float(w.tau) != 0.0 and not np.any(np.asarray(w.weights))
+    with pytest.raises(ValueError, match="std"):
+        gradients.random_direction(jax.random.key(0), params, jnp.ones(3))
+    with pytest.raises(ValueError, match="wrt"):
+        gradients.random_direction(jax.random.key(0), params, wrt=("start",))
+    with pytest.raises(ValueError, match="params"):
+        gradients.random_direction(jax.random.key(0), {"weights": params.weights})
+
+
+def test_directional_check_is_the_jvp_and_central_differences_at_each_step():
+    with jax.enable_x64(True):
+        task = tasks.load("grad_toy")
+        params = jax.tree.map(jnp.asarray, task.demonstration(task.model).params)
+        state = task.reset(task.model, jax.random.key(1))
+        v = gradients.random_direction(jax.random.key(2), params, 1.0)
+        steps = jnp.array([1e-2, 1e-6])
+        check = jax.jit(lambda m, s, p, d, h: gradients.directional_check(task, m, s, p, d, h))
+        ad, fd = check(task.model, state, params, v, steps)
+        g = jax.jit(gradients.value_and_grad(task))(task.model, state, params)
+        want = float(jnp.sum(g.grad.weights * v.weights) + jnp.sum(g.grad.goal * v.goal))
+        np.testing.assert_allclose(float(ad), want, rtol=1e-10)
+        assert fd.shape == (2,)
+        # The toy's cost is smooth: at 1e-6 the difference is the derivative (rounding ~1e-10
+        # relative), at 1e-2 the truncation error h^2 J''' / 6 shows but stays small.
+        np.testing.assert_allclose(float(fd[1]), want, rtol=1e-7)
+        np.testing.assert_allclose(float(fd[0]), want, rtol=1e-2)
+        _, fd1 = gradients.directional_check(task, task.model, state, params, v, 1e-6)
+        np.testing.assert_allclose(float(fd1), float(fd[1]), rtol=1e-9)
 
 
 def test_bad_input_is_refused_before_tracing():
@@ -316,3 +364,62 @@ def test_via_reach_forward_gradient_matches_central_differences_in_float64():
     # on this task (float64, h = 1e-4 and 1e-3 differences agree to 1e-5). Tolerance 1e-2.
     err = np.max(np.abs(np.asarray(ad) - np.asarray(fd))) / scale
     assert err < 1e-2, (err, np.asarray(ad), np.asarray(fd))
+
+
+@pytest.mark.slow
+def test_pour_transport_forward_gradient_matches_central_differences_in_float64():
+    """Forward mode through the pour's grasp and transport (the bottle held in the closed hand,
+    carried by the pour DMP; the phases after it cut to one control step) along random
+    directions of the pour DMP's weights."""
+    from jaxasm.sim.tasks import pour
+
+    with jax.enable_x64(True):
+        task = tasks.load("pour", t_hold=0.0, t_upright=0.004, t_place=0.004, t_release=0.0)
+        state = task.reset(task.model, jax.random.key(0))
+        params = jax.tree.map(jnp.asarray, task.demonstration(task.model).params)
+        assert params.position.weights.dtype == jnp.float64
+        segment = pour.SEGMENTS.index("pour")
+
+        def direction(key):
+            z = jax.tree.map(jnp.zeros_like, params)
+            w = 0.01 * jax.random.normal(key, params.position.weights.shape[1:], jnp.float64)
+            weights = z.position.weights.at[segment].set(w)
+            return z._replace(position=z.position._replace(weights=weights))
+
+        dirs = jax.vmap(direction)(jax.random.split(jax.random.key(1), 2))
+
+        def check(v):
+            return gradients.directional_check(task, task.model, state, params, v, 1e-6)
+
+        ad, fd = jax.jit(jax.vmap(check)).lower(dirs).compile(FAST_COMPILE)(dirs)
+    ad, fd = np.asarray(ad), np.asarray(fd)
+    assert np.all(np.abs(ad) > 0)
+    # Measured 6e-6 to 3e-5 of |AD| at h = 1e-6 (the grasp's contacts make J piecewise smooth:
+    # at h = 1e-4 one contact event in J moved every difference by 0.02); tolerance 1e-3.
+    np.testing.assert_allclose(fd, ad, rtol=1e-3)
+
+
+@pytest.mark.slow
+def test_via_reach_reverse_mode_equals_forward_mode_beside_the_bottle(monkeypatch):
+    """Reverse mode through the arm scene with the pour's bottle at its place, where MJX's
+    capsule-cylinder contact search ran into its cylinder-SDF gradient's NaN (``jaxasm.sim._mjx``
+    repairs it): finite, and the forward-mode gradient to float64 rounding."""
+    from jaxasm.sim import _mjx
+    from jaxasm.sim.tasks import via_reach
+
+    if not _mjx.CYLINDER_GRAD_FIXED:
+        pytest.skip("another MJX version: the repair is not installed")
+    monkeypatch.setattr(via_reach, "BOTTLE_SHIFT", 0.0)
+    with jax.enable_x64(True):
+        task = tasks.load("via_reach", n_steps=20, t_via=0.06, n_basis=4)
+        state = via_reach.home_state(task.mj_model, task.model)
+        params = jax.tree.map(jnp.asarray, task.demonstration(task.model).params)
+        model = gradients.reverse_mode_model(task.model)
+        grads = []
+        for mode in ("reverse", "forward"):
+            fn = jax.jit(gradients.value_and_grad(task, mode=mode))
+            g = fn.lower(model, state, params).compile(FAST_COMPILE)(model, state, params)
+            assert bool(g.valid) and bool(g.finite), mode
+            grads.append(ravel_pytree({f: getattr(g.grad, f) for f in ("weights", "goal")})[0])
+    rev, fwd = (np.asarray(x) for x in grads)
+    np.testing.assert_allclose(rev, fwd, rtol=0, atol=1e-9 * np.max(np.abs(fwd)))
