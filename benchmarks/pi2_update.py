@@ -3,7 +3,7 @@
 Run as ``python -m benchmarks.pi2_update [--quick] [--json PATH]``. The costs and noise are random
 arrays (the update does not look at where they came from); compilation is excluded. Target on a
 2-core CPU: under 10 ms at K = 1000. The rank-one projections mean the largest intermediate is
-a = G eps [K, T, D], never K x T x (D B)^2.
+[T, D, B] (Step 3) or [T, B(B+1)/2] (the control cost's quadratic forms), never K x T x (D B)^2.
 """
 
 from __future__ import annotations
@@ -50,10 +50,13 @@ def setup(k: int, control_cost: float):
     return run, eps, costs
 
 
-def bench(k: int, control_cost: float, repeats: int) -> float:
-    """Median seconds of one update at K rollouts."""
+def bench(k: int, control_cost: float, repeats: int) -> tuple[float, float]:
+    """Median seconds of one update at K rollouts: called as ``pi2.update`` (one dispatch from
+    Python, the ``PI2Info`` diagnostics computed too) and inside a jitted program that keeps
+    only the new weights (as ``pi2.learner`` runs it)."""
     run, eps, costs = setup(k, control_cost)
-    return time_call(run, eps, costs, repeats=repeats, warmup=2)
+    eager = time_call(run, eps, costs, repeats=repeats, warmup=2)
+    return eager, time_call(jax.jit(run), eps, costs, repeats=repeats, warmup=2)
 
 
 def main(argv=None) -> int:
@@ -66,10 +69,11 @@ def main(argv=None) -> int:
     rows = []
     for k in ks:
         for r in (0.0, 1e-3):
-            seconds = bench(k, r, repeats)
-            rows.append({"K": k, "control_cost": r, "seconds": seconds})
+            seconds, in_jit = bench(k, r, repeats)
+            rows.append({"K": k, "control_cost": r, "seconds": seconds, "in_jit_seconds": in_jit})
             print(
-                f"PI2 update K={k:6d} R={r:g}: {seconds * 1e3:8.2f} ms "
+                f"PI2 update K={k:6d} R={r:g}: {seconds * 1e3:8.2f} ms, in a jitted program "
+                f"{in_jit * 1e3:8.2f} ms "
                 f"({N_DIMS}x{N_BASIS} parameters, {N_STEPS} steps, jax on "
                 f"{jax.devices()[0].platform})"
             )

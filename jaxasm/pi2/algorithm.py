@@ -123,8 +123,7 @@ def _reverse_cumsum(x: jax.Array) -> jax.Array:
     return jax.lax.associative_scan(jnp.add, x, axis=0, reverse=True)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _update(config, state, eps, costs, valid):
+def _update_impl(config, state, eps, costs, valid):
     theta = state.params.weights  # [D, B]
     dtype = theta.dtype
     k, d, b = eps.shape
@@ -138,16 +137,25 @@ def _update(config, state, eps, costs, valid):
     # (0 * NaN is NaN). Its noise first, so that the control cost below stays finite.
     ok = valid & jnp.all(jnp.isfinite(eps.reshape(k, -1)), axis=1)
     eps = jnp.where(ok[:, None, None], eps, 0.0)
-    flat_eps = eps.reshape(k * d, b)
 
     # Step 2.1: cost-to-go, immediate plus control cost from t to the end (Eq. 4.3-4.4). Arrays
     # are time-major [T, K]: the products below are then plain matrix products.
     step_cost = costs.T
     if with_control:
-        a = (g @ flat_eps.T).reshape(-1, k, d)  # [T, K, D]  g_t^T eps_k,d
-        g_theta = g @ theta.T  # [T, D]
+        # (theta + M_t eps)^T R (theta + M_t eps) = theta^T R theta + r_fac sum_d (2 g_t^T theta_d
+        # a + a^2) / c_t with a = g_t^T eps_k,d; the sum is the quadratic form g_t^T Q_k g_t,
+        # Q_k = sym(sum_d eps_k,d (eps_k,d + 2 theta_d)^T) [B, B], so one [T, B(B+1)/2] x
+        # [B(B+1)/2, K] product over the packed upper triangles replaces the [T, K, D] array a,
+        # whose element-wise passes took most of the update (12.3 -> 8.8 ms jitted at K = 1000,
+        # 12 x 25, 500 steps, on a 2-core CPU: benchmarks/pi2_update.py).
+        upper = np.triu_indices(b)
+        # A fused multiply-reduce over d: 1.5 ms against 2.0 ms for the einsum's batched dots.
+        q = (eps[:, :, :, None] * (eps + 2 * theta[None])[:, :, None, :]).sum(1)
+        q = (q + jnp.swapaxes(q, 1, 2))[:, upper[0], upper[1]]  # [K, B(B+1)/2], doubled
+        half = jnp.asarray(np.where(upper[0] == upper[1], 0.5, 1.0), dtype)  # undo, off-diag x2
+        gg = g[:, upper[0]] * g[:, upper[1]] * half[None]  # [T, B(B+1)/2]
         quad = (theta * theta * rdiag[None]).sum()
-        control = quad + rfac * (2 * g_theta[:, None] * a + a * a).sum(-1) / c[:, None]
+        control = quad + rfac * (gg @ q.T) / c[:, None]
         step_cost = step_cost + 0.5 * control
     ok = ok & jnp.all(jnp.isfinite(step_cost), axis=0)  # diverged rollouts are excluded
     step_cost = jnp.where(ok[None], step_cost, 0.0)
@@ -169,12 +177,10 @@ def _update(config, state, eps, costs, valid):
     norm = expo.sum(1)
     prob = expo / jnp.where(norm > 0, norm, 1.0)[:, None]  # [T, K]; all zero if none is valid
 
-    # Step 3: delta theta_t = sum_k P M_t eps_k = R^-1 g_t (sum_k P a) / c_t.
-    if with_control:
-        pa = jnp.einsum("tk,tkd->td", prob, a)  # [T, D]
-    else:  # a is not needed: sum_k P g_t^T eps_k = g_t^T (P^T eps)
-        pe = (prob @ eps.reshape(k, d * b)).reshape(-1, d, b)  # [T, D, B]
-        pa = jnp.einsum("tb,tdb->td", g, pe)
+    # Step 3: delta theta_t = sum_k P M_t eps_k = R^-1 g_t (sum_k P g_t^T eps_k) / c_t, and
+    # sum_k P g_t^T eps_k = g_t^T (P^T eps).
+    pe = (prob @ eps.reshape(k, d * b)).reshape(-1, d, b)  # [T, D, B]
+    pa = jnp.einsum("tb,tdb->td", g, pe)
     # Step 4: average over time, weighted by steps to go and kernel activation (same t range).
     steps_left = jnp.arange(config.n_steps, 0, -1, dtype=dtype)  # T - t for t = 0..T-1
     phase = phase_at(
@@ -205,16 +211,29 @@ def _update(config, state, eps, costs, valid):
     return new, info
 
 
-def update_with_info(config: PI2Config, state: PI2State, eps, costs, valid=None):
-    """``update`` that also returns ``PI2Info`` diagnostics (probabilities, cost-to-go, n_valid)."""
+_update = jax.jit(_update_impl, static_argnames=("config",))
+
+
+# Without the diagnostics: XLA then drops the [K, T] probabilities and cost-to-go it would write.
+@functools.partial(jax.jit, static_argnames=("config",))
+def _update_state(config, state, eps, costs, valid):
+    return _update_impl(config, state, eps, costs, valid)[0]
+
+
+def _checked(config: PI2Config, eps, costs, valid):
     d, b = config.dmp.n_dims, config.dmp.n_basis
     check_shape("eps", eps, (None, d, b))
     k = np.shape(eps)[0]
     check_shape("costs", costs, (k, config.n_steps))
     if valid is None:
-        valid = jnp.ones(k, bool)
+        valid = np.ones(k, bool)
     check_shape("valid", valid, (k,))
-    return _update(config, state, jnp.asarray(eps), jnp.asarray(costs), jnp.asarray(valid, bool))
+    return jnp.asarray(eps), jnp.asarray(costs), jnp.asarray(valid, bool)
+
+
+def update_with_info(config: PI2Config, state: PI2State, eps, costs, valid=None):
+    """``update`` that also returns ``PI2Info`` diagnostics (probabilities, cost-to-go, n_valid)."""
+    return _update(config, state, *_checked(config, eps, costs, valid))
 
 
 def update(config: PI2Config, state: PI2State, eps, costs, valid=None) -> PI2State:
@@ -237,4 +256,4 @@ def update(config: PI2Config, state: PI2State, eps, costs, valid=None) -> PI2Sta
         ``PI2Info.n_valid`` is 0; the exploration schedule (noise decay, ``n_updates``)
         advances either way.
     """
-    return update_with_info(config, state, eps, costs, valid)[0]
+    return _update_state(config, state, *_checked(config, eps, costs, valid))
