@@ -30,7 +30,8 @@ one exploration std).
   is 300-3000x AD at h = 1e-4, 0.1-100x AD with its sign in 3 (2) of 4 directions at h = 1e-2
   (1e-1): contact events dominate the cost at every scale PI² explores.
 
-Quick mode (CPU) runs the reach and the pool; full mode (meant for a GPU) adds the box flip.
+Quick mode (CPU) runs the reach and the pool: 750 s cold on the 2-core VM (300 s of it compiling
+six MJX programs in float64); full mode (meant for a GPU) adds the box flip.
 Everything runs in float64 (``jax_enable_x64``) so that the differences are not float32 noise.
 Metrics: ``cost_pi2``, ``cost_grad``, ``rollouts_pi2``, ``rollouts_grad``, ``wall_pi2``,
 ``wall_grad`` (the reach; ``pool_*`` the same for the pool; one gradient update simulates
@@ -134,10 +135,11 @@ def compare(name, task, state, params, config, opt, st, key, updates):
     return a, b
 
 
-def checks(task, states, params, std, key, n, steps, fast, batched=False):
+def checks(task, states, params, std, key, n, steps, fast, batched=False, spread=True):
     """AD [n] and FD [n, H] of ``n`` random directions (std ``std``) at ``params`` from ``states``
-    (leaves [n] if ``batched``, else one state), then AD [n] along direction 0 at ``n`` starts
-    perturbed by ``START_NOISE`` of ``std``, in one program: (ad, fd, ad_fixed, compile s)."""
+    (leaves [n] if ``batched``, else one state), then (with ``spread``) AD [n] along direction 0
+    at ``n`` starts perturbed by ``START_NOISE`` of ``std``, in one program: (ad, fd, ad_fixed,
+    compile s)."""
     k_dir, k_start = jax.random.split(key)
     dirs = jax.vmap(lambda k: gradients.random_direction(k, params, std))(
         jax.random.split(k_dir, n)
@@ -148,7 +150,9 @@ def checks(task, states, params, std, key, n, steps, fast, batched=False):
     bases = jax.tree.map(lambda p, m: jnp.concatenate([jnp.broadcast_to(p, m.shape), p + m]),
                          params, moves)  # fmt: skip
     both = jax.tree.map(lambda d: jnp.concatenate([d, jnp.broadcast_to(d[0], d.shape)]), dirs)
-    if batched:
+    if not spread:  # the random directions only
+        bases, both = (jax.tree.map(lambda x: x[:n], tree) for tree in (bases, both))
+    elif batched:
         states = jax.tree.map(lambda x: jnp.concatenate([x, x]), states)
 
     def one(s, p, v):
@@ -191,8 +195,9 @@ def reach(args, st: Settings, key) -> dict:
     policies = {"initial": params, "PI2": a["state"].params, "gradient (Adam)": b["state"].params}
     render_policies(args, task, state, policies, "reach", "the via-point reach before learning, "
                     "after PI2 and after the first-order learner (same start)")  # fmt: skip
-    ad, fd, _, comp = checks(task, state, params, 1.0, jax.random.fold_in(key, 1),
-                             st.n_directions, (st.fd_step,), st.fast_compile)  # fmt: skip
+    k_dir = jax.random.fold_in(key, 1)
+    ad, fd, _, comp = checks(task, state, params, 1.0, k_dir, st.n_directions, (st.fd_step,),
+                             st.fast_compile, spread=False)  # fmt: skip
     rel = np.abs(ad - fd[:, 0]) / np.maximum(np.abs(fd[:, 0]), 1e-12)
     log(f"reach AD vs FD along {st.n_directions} directions: median rel error {np.median(rel):.2e}")
     return dict(
