@@ -21,7 +21,9 @@ Metrics: ``recall`` (detected failures / failures), ``false_positive_rate`` (det
 successes), ``mean_detection_time_s`` (seconds from the start, over detected failures),
 ``n_train``, ``n_test``, ``n_signals``, ``n_failures_test`` (the contract), plus the lead time of
 the detection before the box fell back (for failures whose box rose by more than 0.3 rad and fell
-back: time of its highest roll minus detection time), and the sweep.
+back: time of its highest roll minus detection time), ``by_failure_type`` (test failures and
+detections per ``box_flip.FAILURE_TYPES`` entry: slid, fell back, chopstick slip, overshot) and
+the sweep.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ SWEEP_C = (1e-2, 1e-4, 1e-6, 1e-8, 1e-10)
 SWEEP_N = (1, 3, 5, 10)
 SWEEP_M = (0, 2, 5, 10, 20)
 SEED_RECORD = 11
-ROSE = 0.3  # rad: a failure whose box rose this far and fell back has a "fall" time
+ROSE = box_flip.ROSE  # rad: a failure whose box rose this far and fell back has a "fall" time
 
 
 def learned_policy(task, settings, skill_dir, key):
@@ -73,8 +75,8 @@ def learned_policy(task, settings, skill_dir, key):
 
 def record(task, run, params, key, n_trials, chunk):
     """Execute ``params`` in ``n_trials`` randomised environments: aligned robot signals
-    [N, 100, S], success [N], phi_T [N], roll [N, T], the diverged count and qpos [N, T, nq]
-    (N: the valid trials)."""
+    [N, 100, S], success [N], phi_T [N], roll [N, T], the diverged count, qpos [N, T, nq] and
+    the failure type [N] (``box_flip.failure_type``; N: the valid trials)."""
     res = box_flip.evaluate(run, params, key, n_trials, chunk)
     keep = res.valid  # diverged simulations are dropped, as in every statistic
     stamps = (np.arange(task.config.n_steps) + 1) * task.config.dt
@@ -85,7 +87,8 @@ def record(task, run, params, key, n_trials, chunk):
     gamma = res.trace.world.gamma[keep]
     phi_t = np.asarray(box_flip.terminal_cost(jnp.asarray(gamma)))
     n_div = int((~keep).sum())
-    return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep]
+    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, res.trace))
+    return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep], kinds[keep]
 
 
 @jax.jit
@@ -103,7 +106,9 @@ def detect(stats, traces, c, n, m):
     return np.asarray(failed), np.asarray(step)
 
 
-def summarise(failed, step, success, gamma, dt_sample, dt_sim):
+def summarise(failed, step, success, gamma, dt_sample, dt_sim, kinds=None):
+    """Recall, false positives, detection and lead times (and with ``kinds``, the failures and
+    detections per ``box_flip.FAILURE_TYPES`` entry)."""
     fail = ~success
     recall = float(failed[fail].mean()) if fail.any() else float("nan")
     fpr = float(failed[success].mean()) if success.any() else float("nan")
@@ -121,7 +126,10 @@ def summarise(failed, step, success, gamma, dt_sample, dt_sim):
         n_false_positives=int((failed & success).sum()),
         mean_lead_before_fall_s=lead,
         n_rose_and_fell=int((fail & (gamma.max(1) > ROSE)).sum()),
-    )
+        **({} if kinds is None else {"by_failure_type": {
+            name: {"n": int((kinds == i).sum()), "detected": int((hit & (kinds == i)).sum())}
+            for i, name in enumerate(box_flip.FAILURE_TYPES[1:], 1)}}),
+    )  # fmt: skip
 
 
 def plot_recorded(task, traces, success, gamma, out_dir):
@@ -155,7 +163,7 @@ def main(argv=None):
     n_rec = 200 if args.quick else 2048
     log(f"learned box flip ({source}); recording {n_rec} randomised trials")
     run = box_flip.runner(task, settings.backend, nthread=settings.nthread)
-    traces, success, phi_t, gamma, n_div, qpos = record(
+    traces, success, phi_t, gamma, n_div, qpos, kinds = record(
         task, run, params, jax.random.fold_in(key, SEED_RECORD), n_rec, settings.chunk
     )
     n = len(success)
@@ -199,7 +207,7 @@ def main(argv=None):
     stats = asm.fit_statistics(jnp.asarray(traces[train]), jnp.asarray(cost[train]), w2)
     c, n_c, m_s = THESIS
     failed, step = detect(stats, traces[test], c, n_c, m_s)
-    res = summarise(failed, step, success[test], gamma[test], dt_sample, dt_sim)
+    res = summarise(failed, step, success[test], gamma[test], dt_sample, dt_sim, kinds[test])
     # The online form, step by step, on the test traces (must agree with the batched form).
     online = jax.jit(
         jax.vmap(
@@ -283,16 +291,8 @@ def main(argv=None):
                   "a test failure the ASM detected (Table 5.1, thesis parameters) and a success",
                   marks={n: steps * dt_sim >= step[k] * dt_sample for n, k in picks.items()
                          if failed[k]})  # fmt: skip
-    write_metrics(
-        args.dir,
-        {
-            **base,
-            **res,
-            "online_agrees_with_batched": agree,
-            "sweep": sweep,
-            "wall_s": time.perf_counter() - t_start,
-        },
-    )
+    write_metrics(args.dir, {**base, **res, "online_agrees_with_batched": agree, "sweep": sweep,
+                             "wall_s": time.perf_counter() - t_start})  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -122,6 +122,11 @@ SERVOS = ("x", "y", "z", "roll", "pitch", "yaw")
 N_DIMS = 12
 # Box pose noise of the task (module docstring: the scene default is too large).
 TASK_NOISE = env.ResetNoise(object_pos=0.002, object_yaw=0.02)
+# Failure types of one flip (``failure_type``), for the detector's recall per type (Sec. 5.2.1).
+FAILURE_TYPES = ("success", "slid", "fell_back", "chopstick_slip", "overshot")
+ROSE = 0.3  # rad: a box that never rolled this far slid (or stood) instead of tipping
+BALANCE = float(np.deg2rad(67.0))  # rad: past it the box falls onto its far face by itself
+CONTACT_PRESSURE = 1.0  # N: a pad reading less is off the box (pressed, the pads read ~10 N)
 
 
 def _check_positive(name, value, kind=float):
@@ -487,6 +492,31 @@ class BoxFlipOutcome(NamedTuple):
     success: jax.Array
     gamma_final: jax.Array
     gamma_max: jax.Array
+
+
+def failure_type(model: BoxFlipModel, trace: Trace) -> jax.Array:
+    """[] int32 index into ``FAILURE_TYPES`` of one rollout (vmap for [B]), from the box roll
+    and the pad pressures:
+
+    * ``success``: upright at the end without overshoot (``success``);
+    * ``overshot``: rolled more than ``OVERSHOOT_TOL`` past upright;
+    * ``slid``: never rolled ``ROSE`` (the box slid or stood);
+    * ``chopstick_slip``: while the box was tilted (``ROSE`` to ``BALANCE``) and still rising
+      to its highest roll, no pad pressed it (every pad below ``CONTACT_PRESSURE``): both
+      chopsticks slipped off the box, the failure of the thesis's Sec. 5.2.1;
+    * ``fell_back``: it rose, the chopsticks kept contact up to its highest roll, and it fell back
+      short of the balance point.
+    """
+    gamma = trace.world.gamma
+    peak = jnp.argmax(gamma)
+    g_max = gamma[peak]
+    pressed = jnp.max(pads(model, trace.sensors), axis=-1) >= CONTACT_PRESSURE  # [T]
+    rising = jnp.arange(gamma.shape[0]) < peak
+    slipped = jnp.any(rising & (gamma >= ROSE) & (gamma < BALANCE) & ~pressed)
+    kind = jnp.where(slipped, 3, 2)
+    kind = jnp.where(g_max < ROSE, 1, kind)
+    kind = jnp.where(g_max - 0.5 * jnp.pi >= OVERSHOOT_TOL, 4, kind)
+    return jnp.where(success(gamma), 0, kind).astype(jnp.int32)
 
 
 def gripper_acc(model: BoxFlipModel, sensors: jax.Array) -> jax.Array:

@@ -293,3 +293,36 @@ def test_demonstration_sweeps_the_face_point_about_the_far_edge(task, demo4):
     np.testing.assert_allclose(demo4.params.start, poses[0], atol=1e-6)
     np.testing.assert_allclose(demo4.params.goal, poses[-1], atol=1e-6)
     assert float(demo4.params.tau) == pytest.approx((config.n_steps - 1) * config.dt)
+
+
+def test_failure_types_from_roll_and_pad_pressure(task):
+    """``failure_type`` on hand-made histories: one of each type, decided by the roll and by
+    whether any pad still pressed the box while it was tilted and rising."""
+    t = np.linspace(0.0, 1.0, 101)
+    lo, hi = task.model.pads
+    n_sensors = len(task.model.robot_names)
+
+    def trace(gamma, pressed):
+        sensors = np.zeros((t.size, n_sensors), np.float32)
+        sensors[:, lo:hi] = np.where(np.asarray(pressed)[:, None], 10.0, 0.0)
+        world = bf.BoxWorld(jnp.asarray(gamma, jnp.float32), jnp.zeros((t.size, 3)),
+                            jnp.zeros((t.size, 3)))  # fmt: skip
+        return tasks.Trace(None, world, jnp.asarray(sensors), None, jnp.asarray(False))
+
+    up = np.minimum(t / 0.8, 1.0) * np.pi / 2  # rises to upright and stays
+    rise_fall = np.where(t < 0.5, t / 0.5 * 1.0, np.maximum(1.0 - (t - 0.5) / 0.2, 0.0))
+    touching = np.ones(t.size, bool)
+    released = (t < 0.2) | (t > 0.5)  # no pad pressed from 0.2 s on, before the peak at 0.5 s
+    cases = {
+        "success": (up, touching),
+        "slid": (0.2 * t, touching),
+        "fell_back": (rise_fall, touching),
+        "chopstick_slip": (rise_fall, released),
+        "overshot": (np.minimum(t / 0.8, 1.0) * (np.pi / 2 + 0.5), touching),
+        # Pads released only after the peak (the tips withdraw): still fell back, not a slip.
+        "fell_back_late_release": (rise_fall, t < 0.55),
+    }
+    kind = jax.jit(bf.failure_type)
+    for name, (gamma, pressed) in cases.items():
+        want = bf.FAILURE_TYPES.index(name.replace("_late_release", ""))
+        assert int(kind(task.model, trace(gamma, pressed))) == want, name
