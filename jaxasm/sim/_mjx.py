@@ -31,7 +31,11 @@ import inspect
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
-from mujoco.mjx._src import collision_sdf
+
+try:  # MJX's private module of the repaired function (absent or moved: nothing to repair)
+    from mujoco.mjx._src import collision_sdf
+except ImportError:  # pragma: no cover - another MJX layout
+    collision_sdf = None
 
 
 def _allow_rank_promotion(fn):

@@ -9,9 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from mujoco.mjx._src import collision_sdf
 
 from jaxasm.sim import _mjx
+
+collision_sdf = pytest.importorskip("mujoco.mjx._src.collision_sdf")
 
 SIZE = np.array([0.03, 0.1])  # radius, half height (the pour's bottle)
 POINTS = np.array(
