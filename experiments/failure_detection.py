@@ -87,7 +87,8 @@ def record(task, run, params, key, n_trials, chunk):
     gamma = res.trace.world.gamma[keep]
     phi_t = np.asarray(box_flip.terminal_cost(jnp.asarray(gamma)))
     n_div = int((~keep).sum())
-    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, res.trace))
+    roll_pads = tasks.Trace(None, res.trace.world, res.trace.sensors, None, None)  # all it reads
+    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, roll_pads))
     return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep], kinds[keep]
 
 
@@ -107,8 +108,7 @@ def detect(stats, traces, c, n, m):
 
 
 def summarise(failed, step, success, gamma, dt_sample, dt_sim, kinds=None):
-    """Recall, false positives, detection and lead times (and with ``kinds``, the failures and
-    detections per ``box_flip.FAILURE_TYPES`` entry)."""
+    """Recall, false positives, detection and lead times (and failures per type with ``kinds``)."""
     fail = ~success
     recall = float(failed[fail].mean()) if fail.any() else float("nan")
     fpr = float(failed[success].mean()) if success.any() else float("nan")
