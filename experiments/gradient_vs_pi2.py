@@ -22,8 +22,8 @@ one exploration std).
   exploration step), ``grad_fd_exact_fraction`` (|AD - FD| <= 1e-3 |AD| at h = 1e-6: AD is the
   derivative of the simulated cost), ``grad_rel_spread`` (std / |mean| of AD along one direction
   over starts perturbed by 2 % of the exploration std: the gradient's variance). Measured
-  (quick, CPU): AD exact at h = 1e-6 in 4 of 4 directions, FD 1-100x off at h >= 1e-4 and of
-  AD's sign in 2 of 4 at 1e-2; Adam 189 -> 160 in 4 rollouts, PI² 189 -> 4500 -> 380 in 36.
+  (quick, CPU): AD exact at h = 1e-6 in 4 of 4 directions, FD off by 0.4-130x |AD| at h >= 1e-4,
+  of AD's sign in 2 of 4 at 1e-2; Adam 189 -> 160 in 4 rollouts, PI² 189 -> 4500 -> 380 in 36.
 * Full mode adds the box flip (Eq. 4.6-4.7, randomised environments, 2000 physics steps with the
   box in contact): the same checks over ``flip_seeds`` environments (``flip_*`` keys). Measured on
   the 2-core CPU (4 environments, float64): AD equals FD at h = 1e-6 in 2 of 4 directions; FD
