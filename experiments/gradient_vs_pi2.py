@@ -44,6 +44,7 @@ reach and 55 for the pool: that many rollouts' arithmetic, which the wall-time c
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 from jaxasm.sim.xla_flags import enable_mjx_cpu_flags
@@ -136,49 +137,16 @@ def compare(name, task, state, params, config, opt, st, key, updates):
 
 
 def checks(task, states, params, std, key, n, steps, fast, batched=False, spread=True):
-    """AD [n] and FD [n, H] of ``n`` random directions (std ``std``) at ``params`` from ``states``
-    (leaves [n] if ``batched``, else one state), then (with ``spread``) AD [n] along direction 0
-    at ``n`` starts perturbed by ``START_NOISE`` of ``std``, in one program: (ad, fd, ad_fixed,
-    compile s)."""
-    k_dir, k_start = jax.random.split(key)
-    dirs = jax.vmap(lambda k: gradients.random_direction(k, params, std))(
-        jax.random.split(k_dir, n)
-    )
-    moves = jax.vmap(
-        lambda k: gradients.random_direction(k, params, START_NOISE * jnp.asarray(std))
-    )(jax.random.split(k_start, n))
-    bases = jax.tree.map(lambda p, m: jnp.concatenate([jnp.broadcast_to(p, m.shape), p + m]),
-                         params, moves)  # fmt: skip
-    both = jax.tree.map(lambda d: jnp.concatenate([d, jnp.broadcast_to(d[0], d.shape)]), dirs)
-    if not spread:  # the random directions only
-        bases, both = (jax.tree.map(lambda x: x[:n], tree) for tree in (bases, both))
-    elif batched:
-        states = jax.tree.map(lambda x: jnp.concatenate([x, x]), states)
-
-    def one(s, p, v):
-        return gradients.directional_check(task, task.model, s, p, v, jnp.asarray(steps))
-
-    fn = jax.vmap(one, in_axes=(0 if batched else None, 0, 0))
+    """``gradients.direction_study`` compiled once (its compile seconds timed):
+    (ad, fd, ad_fixed, compile s)."""
+    fn = functools.partial(gradients.direction_study, task, task.model, n=n, steps=tuple(steps),
+                           batched=batched, spread=spread, start_noise=START_NOISE)  # fmt: skip
+    std = jnp.asarray(std)
     t = time.perf_counter()
-    compiled = jax.jit(fn).lower(states, bases, both).compile(FAST if fast else None)
+    compiled = jax.jit(fn).lower(states, params, std, key).compile(FAST if fast else None)
     comp = time.perf_counter() - t
-    ad, fd = (np.asarray(x) for x in compiled(states, bases, both))
-    return ad[:n], fd[:n], ad[n:], comp
-
-
-def summary(ad, fd, ad_fixed, steps) -> dict:
-    """Sign agreement (FD at h = 1e-2), exact fraction (h = 1e-6), spread along direction 0."""
-    steps = list(steps)
-    fd_sign, fd_exact = fd[:, steps.index(1e-2)], fd[:, steps.index(1e-6)]
-    nonzero = (ad != 0) | (fd_sign != 0)
-    mean = abs(np.mean(ad_fixed))
-    return dict(
-        sign_agreement=float(np.mean(np.sign(ad) == np.sign(fd_sign))) if nonzero.any() else None,
-        exact_fraction=float(np.mean(np.abs(ad - fd_exact) <= 1e-3 * np.abs(ad))),
-        zero_fraction=float(1 - nonzero.mean()),
-        rel_spread=float(np.std(ad_fixed) / mean) if mean > 0 else None,
-        ad=ad, fd=fd, ad_fixed_direction=ad_fixed, steps=steps,
-    )  # fmt: skip
+    ad, fd, ad_fixed = (np.asarray(x) for x in compiled(states, params, std, key))
+    return ad, fd, ad_fixed, comp
 
 
 def reach(args, st: Settings, key) -> dict:
@@ -225,7 +193,7 @@ def stroke(args, st: Settings, key) -> dict:
     std = jnp.asarray(pool.THESIS_NOISE_STD)
     ad, fd, ad_fixed, _ = checks(task, state, params, std, jax.random.fold_in(key, 2),
                                  st.n_directions, st.check_steps, st.fast_compile)  # fmt: skip
-    out = summary(ad, fd, ad_fixed, st.check_steps)
+    out = gradients.study_summary(ad, fd, ad_fixed, st.check_steps)
     log(f"pool: sign agreement {out['sign_agreement']}, exact {out['exact_fraction']}, "
         f"spread {out['rel_spread']}")  # fmt: skip
     return dict(
@@ -247,7 +215,7 @@ def flip(st: Settings, key) -> dict:
     std = jnp.asarray(box_flip.exploration_std())
     ad, fd, ad_fixed, comp = checks(task, states, params, std, key, st.flip_seeds,
                                     st.check_steps, st.fast_compile, batched=True)  # fmt: skip
-    out = summary(ad, fd, ad_fixed, st.check_steps)
+    out = gradients.study_summary(ad, fd, ad_fixed, st.check_steps)
     log(f"box flip: sign agreement {out['sign_agreement']}, exact {out['exact_fraction']}")
     return dict(flip_sign_agreement=out["sign_agreement"], flip=out, flip_compile_s=comp,
                 flip_fd_exact_fraction=out["exact_fraction"],

@@ -57,6 +57,7 @@ from typing import Any, NamedTuple
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 from mujoco import mjx
@@ -507,3 +508,57 @@ def directional_check(
     _, dj = jax.jvp(j, (params,), (direction,))
     step = jnp.asarray(step, jnp.result_type(dmp_parts(params)[0].goal))
     return dj, central(step) if step.ndim == 0 else jax.vmap(central)(step)
+
+
+def direction_study(task: Task, model, states, params: DMPParams, std, key: jax.Array, n: int,
+                    steps: tuple, *, batched: bool = False, spread: bool = True,
+                    start_noise: float = 0.02):  # fmt: skip
+    """``(ad [n], fd [n, H], ad_fixed [n or 0])``: ``directional_check`` along ``n`` directions
+    of ``random_direction(std)`` at ``params`` for each step of ``steps`` [H], and (with
+    ``spread``) the forward-mode derivative along direction 0 at ``n`` starts moved by
+    ``random_direction(start_noise * std)`` (the gradient's variance), in one batch.
+
+    Pure (jit it with ``n``, ``steps``, ``batched``, ``spread`` static). ``states`` is one state,
+    or ``n`` states (leaves [n]) with ``batched``, direction ``i`` and start ``i`` using state
+    ``i``. ``study_summary`` reduces the result.
+    """
+    k_dir, k_start = jax.random.split(key)
+    std = jnp.asarray(std)
+    dirs = jax.vmap(lambda k: random_direction(k, params, std))(jax.random.split(k_dir, n))
+    moves = jax.vmap(lambda k: random_direction(k, params, start_noise * std))(
+        jax.random.split(k_start, n)
+    )
+    tiled = jax.tree.map(lambda p, m: jnp.broadcast_to(p, m.shape), params, moves)
+    bases = jax.tree.map(lambda p, m: jnp.concatenate([p, p + m]), tiled, moves)
+    both = jax.tree.map(lambda d: jnp.concatenate([d, jnp.broadcast_to(d[0], d.shape)]), dirs)
+    if not spread:  # the random directions only
+        bases, both = (jax.tree.map(lambda x: x[:n], tree) for tree in (bases, both))
+    elif batched:
+        states = jax.tree.map(lambda x: jnp.concatenate([x, x]), states)
+
+    def one(s, p, v):
+        return directional_check(task, model, s, p, v, jnp.asarray(steps))
+
+    ad, fd = jax.vmap(one, in_axes=(0 if batched else None, 0, 0))(states, bases, both)
+    return ad[:n], fd[:n], ad[n:]
+
+
+def study_summary(ad, fd, ad_fixed, steps, *, sign_step=1e-2, exact_step=1e-6) -> dict:
+    """NumPy summary of a ``direction_study``: ``sign_agreement`` (AD and the difference at
+    ``sign_step`` of the same sign; None if both are zero everywhere), ``exact_fraction``
+    (|AD - FD| <= 1e-3 |AD| at ``exact_step``), ``zero_fraction`` and ``rel_spread`` (std / |mean|
+    of ``ad_fixed``; None if its mean is 0), with the arrays. Both steps must be in ``steps``."""
+    ad, fd, ad_fixed, steps = np.asarray(ad), np.asarray(fd), np.asarray(ad_fixed), list(steps)
+    for name, h in (("sign_step", sign_step), ("exact_step", exact_step)):
+        if h not in steps:
+            raise ValueError(f"{name} ({h}) must be one of steps {steps}")
+    fd_sign, fd_exact = fd[:, steps.index(sign_step)], fd[:, steps.index(exact_step)]
+    nonzero = (ad != 0) | (fd_sign != 0)
+    mean = abs(np.mean(ad_fixed)) if ad_fixed.size else 0.0
+    return dict(
+        sign_agreement=float(np.mean(np.sign(ad) == np.sign(fd_sign))) if nonzero.any() else None,
+        exact_fraction=float(np.mean(np.abs(ad - fd_exact) <= 1e-3 * np.abs(ad))),
+        zero_fraction=float(1 - nonzero.mean()),
+        rel_spread=float(np.std(ad_fixed) / mean) if mean > 0 else None,
+        ad=ad, fd=fd, ad_fixed_direction=ad_fixed, steps=steps,
+    )  # fmt: skip

@@ -294,6 +294,38 @@ def test_directional_check_is_the_jvp_and_central_differences_at_each_step():
         np.testing.assert_allclose(float(fd1), float(fd[1]), rtol=1e-9)
 
 
+def test_direction_study_and_its_summary_on_a_smooth_task():
+    with jax.enable_x64(True):
+        task = tasks.load("grad_toy")
+        params = jax.tree.map(jnp.asarray, task.demonstration(task.model).params)
+        state = task.reset(task.model, jax.random.key(1))
+        steps = (1e-2, 1e-6)
+
+        def study(key, spread):
+            return jax.jit(
+                lambda s, p, k: gradients.direction_study(
+                    task, task.model, s, p, 0.5, k, 3, steps, spread=spread
+                )
+            )(state, params, key)
+
+        ad, fd, ad_fixed = study(jax.random.key(2), True)
+        assert ad.shape == (3,) and fd.shape == (3, 2) and ad_fixed.shape == (3,)
+        # Direction 0 at the unmoved start is the first study direction itself.
+        v0 = gradients.random_direction(
+            jax.random.split(jax.random.split(jax.random.key(2))[0], 3)[0], params, 0.5
+        )
+        want, _ = gradients.directional_check(task, task.model, state, params, v0, 1e-6)
+        np.testing.assert_allclose(float(ad[0]), float(want), rtol=1e-10)
+        _, _, none = study(jax.random.key(2), False)
+        assert none.shape == (0,)
+    out = gradients.study_summary(ad, fd, ad_fixed, steps)
+    # The toy's cost is smooth: every difference has AD's sign and finds it at 1e-6.
+    assert out["sign_agreement"] == 1.0 and out["exact_fraction"] == 1.0
+    assert out["zero_fraction"] == 0.0 and 0.0 <= out["rel_spread"] < 1.0
+    with pytest.raises(ValueError, match="exact_step"):
+        gradients.study_summary(ad, fd, ad_fixed, steps, exact_step=1e-4)
+
+
 def test_bad_input_is_refused_before_tracing():
     tasks.register("grad_toy_native", **TOY, native=True)
     native = tasks.load("grad_toy_native")
