@@ -1,10 +1,9 @@
 """Online failure detection for the learned box flip from robot signals (thesis Sec. 5.2.1).
 
-Table 5.1, Figs. 5.1-5.2.
-
-The learned box-flip skill (the checkpoint ``<out>/skills/box_flip`` written by pi2_box_flip if
-present, else learned here with the same function and settings, ``box_flip.learn``) is
-executed without exploration in many randomised environments (box pose, friction, mass). Every
+Table 5.1, Figs. 5.1-5.2. The learned box-flip skill (the checkpoint ``<out>/skills/box_flip``
+written by pi2_box_flip if present, else learned here with the same function, settings and
+thesis-like environments, ``box_flip.learn``) is executed without exploration in environments of
+the wide range (box pose, friction x0.7-1.3, mass x0.8-1.2), so the test set holds failures. Every
 robot signal is recorded: position, velocity and effort of the 12 pose servos, both gripper
 accelerometers and the four pad pressure sensors (46 signals; the thesis had 132 from two 7-DOF
 arms and 4 x 22 pad cells). The box IMU and pose define success (Sec. 4.3.6 criterion) and are
@@ -55,15 +54,17 @@ SEED_RECORD = 11
 ROSE = box_flip.ROSE  # rad: a failure whose box rose this far and fell back has a "fall" time
 
 
-def learned_policy(task, settings, skill_dir, key):
+def learned_policy(settings, skill_dir, key):
     """The learned box-flip DMP: the skill saved by pi2_box_flip in ``skill_dir`` if it matches
-    this task, else learned here (``box_flip.learn``, the same settings and key as pi2_box_flip).
+    this task, else learned here (``box_flip.learn`` in the thesis-like environments, the same
+    settings and key as pi2_box_flip).
 
     Returns:
         (params, source) with source ``"checkpoint"`` or ``"learned"``.
     """
     from jaxasm.skills import load_skill
 
+    task = tasks.load("box_flip", randomization=box_flip.THESIS_LIKE)
     config = task.config
     if skill_dir is not None and (Path(skill_dir) / "CURRENT").exists():
         skill = load_skill(skill_dir)
@@ -92,44 +93,23 @@ def record(task, run, params, key, n_trials, chunk):
     return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep], kinds[keep]
 
 
-@jax.jit
-def _detect(stats, traces, c, n, m):
-    return jax.vmap(lambda tr: asm.detect_failure(stats, tr, c, n, m))(traces)
-
-
-def detect(stats, traces, c, n, m):
-    """Batched Table 5.1 test of traces [N, 100, S]: (failed [N], step [N]); one compile for
-    every (c, n, m)."""
-    dtype = stats.mean.dtype
-    failed, step = _detect(
-        stats, jnp.asarray(traces, dtype), jnp.asarray(c, dtype), jnp.int32(n), jnp.int32(m)
-    )
-    return np.asarray(failed), np.asarray(step)
-
-
 def summarise(failed, step, success, gamma, dt_sample, dt_sim, kinds=None):
-    """Recall, false positives, detection and lead times (and failures per type with ``kinds``)."""
-    fail = ~success
-    recall = float(failed[fail].mean()) if fail.any() else float("nan")
-    fpr = float(failed[success].mean()) if success.any() else float("nan")
-    hit = failed & fail
-    t_det = step * dt_sample
-    mean_t = float(t_det[hit].mean()) if hit.any() else float("nan")
+    """``asm.detection_rates``, the lead time before the box fell back (and failures per type
+    with ``kinds``)."""
+    res = asm.detection_rates(failed, step, success, dt_sample)
+    hit, rose = failed & ~success, gamma.max(1) > ROSE
     peak_t = gamma.argmax(1) * dt_sim + dt_sim
-    rose = hit & (gamma.max(1) > ROSE)
-    lead = float((peak_t - t_det)[rose].mean()) if rose.any() else float("nan")
-    return dict(
-        recall=recall,
-        false_positive_rate=fpr,
-        mean_detection_time_s=mean_t,
-        n_detected=int(hit.sum()),
-        n_false_positives=int((failed & success).sum()),
-        mean_lead_before_fall_s=lead,
-        n_rose_and_fell=int((fail & (gamma.max(1) > ROSE)).sum()),
-        **({} if kinds is None else {"by_failure_type": {
+    lead = (peak_t - step * dt_sample)[hit & rose]
+    res.update(
+        mean_lead_before_fall_s=float(lead.mean()) if lead.size else float("nan"),
+        n_rose_and_fell=int((~success & rose).sum()),
+    )
+    if kinds is not None:
+        res["by_failure_type"] = {
             name: {"n": int((kinds == i).sum()), "detected": int((hit & (kinds == i)).sum())}
-            for i, name in enumerate(box_flip.FAILURE_TYPES[1:], 1)}}),
-    )  # fmt: skip
+            for i, name in enumerate(box_flip.FAILURE_TYPES[1:], 1)
+        }
+    return res
 
 
 def plot_recorded(task, traces, success, gamma, out_dir):
@@ -159,7 +139,7 @@ def main(argv=None):
     task = tasks.load("box_flip")
     names, dt_sim = task.model.robot_names, task.config.dt
     key = jax.random.key(args.seed)
-    params, source = learned_policy(task, settings, Path(args.out) / "skills" / "box_flip", key)
+    params, source = learned_policy(settings, Path(args.out) / "skills" / "box_flip", key)
     n_rec = 200 if args.quick else 2048
     log(f"learned box flip ({source}); recording {n_rec} randomised trials")
     run = box_flip.runner(task, settings.backend, nthread=settings.nthread)
@@ -206,7 +186,7 @@ def main(argv=None):
     cost = np.where(success, overshoot, w2 + phi_t)
     stats = asm.fit_statistics(jnp.asarray(traces[train]), jnp.asarray(cost[train]), w2)
     c, n_c, m_s = THESIS
-    failed, step = detect(stats, traces[test], c, n_c, m_s)
+    failed, step = asm.detect_failures(stats, traces[test], c, n_c, m_s)
     res = summarise(failed, step, success[test], gamma[test], dt_sample, dt_sim, kinds[test])
     # The online form, step by step, on the test traces (must agree with the batched form).
     online = jax.jit(
@@ -229,7 +209,7 @@ def main(argv=None):
     )
     sweep = []
     for cc, nn, mm in itertools.product(SWEEP_C, SWEEP_N, SWEEP_M):
-        f, s = detect(stats, traces[test], cc, nn, mm)
+        f, s = asm.detect_failures(stats, traces[test], cc, nn, mm)
         sweep.append({"c": cc, "n": nn, "m": mm, **summarise(f, s, success[test], gamma[test],
                                                                dt_sample, dt_sim)})  # fmt: skip
 

@@ -5,28 +5,39 @@ chopstick at 10 N; a 12-D DMP over the two tip poses (position + roll/pitch/yaw,
 docstring) drives the pose servos. The demonstration is a hand-designed flip: both tips push into
 the box's near face 3 cm above the table and follow the arc of that point about the far bottom edge
 (the servo target a few millimetres into the face and up along it, so friction helps lift), then
-withdraw. It succeeds in some of the randomised trials (the thesis's replayed demonstration: 3 %):
-with a low friction draw the box slides instead of tipping, and the sweep stops just short of the
-balance point (67 degrees), so in many trials the box rises to about 1.1 rad and falls back when the
-tips withdraw. PI² learns to carry it over more often (in the quick run chopstick 2 ends the sweep
-pressing about 2.5 mm deeper into the face; the sweep angle is unchanged).
+withdraw. Replayed, it fails in every thesis-like trial (the thesis's replayed demonstration: 3 %):
+the sweep stops just short of the balance point (67 degrees), so the box rises to about 1.1 rad
+and falls back when the tips withdraw; in the wide range it also succeeds on the grippiest boxes
+(friction factor above 1.1). Measured (quick, seed 0, 2-core CPU, 51 s): success 0.0 -> 1.0 over
+200 thesis-like trials (the thesis: 3 % -> 86 %, 172 of 200, after 26 updates), and 0.28 -> 0.655
+over 200 wide ones, 0.99 (130 of 131) of those with friction factor >= 0.9.
 
-Costs: corrected Eq. (4.6) (f = 1 unless upright; gamma_max only charged past upright) and
+Costs: corrected Eq. (4.6) (f = 1 unless upright; gamma_max only charged past upright) plus a
+shaping term, a modelling choice that departs from Eq. (4.6) (``box_flip.rise_cost``: w2 times
+how far short of the balance point the box's highest roll stayed; zero for every success), and
 Eq. (4.7) with band-passed gripper accelerations, thesis weights; exploration std of Sec. 4.3.6.
-Success: final roll within 0.1 rad of upright and no overshoot beyond 0.3 rad. Trials are
-noiseless (no exploration) but randomised: box pose (+-2 mm, +-0.02 rad), box friction
-(x0.7-1.3) and mass (x0.8-1.2) drawn from a key per trial; initial and learned policies see the
-same environments.
+Without the shaping term no noisy rollout of the early updates succeeds and PI² learns only to
+push more gently (0 of 200 after 12 updates in development runs, seed 11).
+Success: final roll within 0.1 rad of upright and no overshoot beyond 0.3 rad (unchanged).
+
+Environments (``box_flip`` docstring): PI² learns in the **thesis-like** ones (the thesis flipped
+one box on one table: box pose noise +-2 mm, +-0.02 rad, nominal friction and mass,
+``box_flip.THESIS_LIKE``). Both policies are evaluated there and, side by side, in the **wide**
+range (friction x0.7-1.3, mass x0.8-1.2), with success per friction and per mass bin: no push up
+the near face flips a box whose friction factor is below 0.9 (docstring of ``box_flip``), so the
+wide rate is bounded by the share of draws at or above 0.9 (about two thirds).
 
 Learning is ``box_flip.learn`` (the one PI² learner, ``pi2.learner``, with the learning curve of
-Fig. 4.18). Quick mode (CPU, ``box_flip.QUICK``): MuJoCo's C rollouts, K = 16, 12 updates,
-200 + 200 evaluation trials; measured (seed 0): success 0.28 -> 0.57 (0.575 before the PI² Step-4
-guard changed the update's float rounding). Full mode (GPU,
-``box_flip.FULL``): jitted MJX rollouts, K = 2048, 20 updates, 1024 + 1024 trials.
+Fig. 4.18 on 32 noiseless rollouts). Quick mode (CPU, ``box_flip.QUICK``): MuJoCo's C rollouts,
+K = 16, 26 updates (the thesis's), 200 + 200 evaluation trials per range. Full mode (GPU,
+``box_flip.FULL``): jitted MJX rollouts, K = 2048, 26 updates, 1024 + 1024 trials per range.
 
-Metrics: ``success_rate_initial``, ``success_rate_learned`` (successes / ``n_trials``; a trial
-whose simulation diverged counts as a failure, ``valid_fraction_*`` says how many did),
-``n_trials``, ``n_updates`` (the contract), plus the learning curve, costs and settings.
+Metrics: ``success_rate_initial``, ``success_rate_learned`` (thesis-like environments; successes
+/ ``n_trials``; a diverged trial counts as a failure, ``valid_fraction_*`` says how many did),
+``n_trials``, ``n_updates`` (the contract); ``success_rate_initial_wide``,
+``success_rate_learned_wide``, ``success_rate_learned_wide_high_friction`` (wide draws with
+friction factor >= 0.9), ``success_by_friction`` and ``success_by_mass`` (``box_flip.
+success_by_bin`` of the wide trials, initial and learned), plus the learning curve and settings.
 """
 
 from __future__ import annotations
@@ -61,7 +72,8 @@ def main(argv=None):
     args = parse_args("pi2_box_flip", __doc__.splitlines()[0], argv)
     settings = box_flip.QUICK if args.quick else box_flip.FULL
     t_start = time.perf_counter()
-    task = tasks.load("box_flip")
+    task = tasks.load("box_flip", randomization=box_flip.THESIS_LIKE)
+    wide = tasks.load("box_flip")  # friction x0.7-1.3, mass x0.8-1.2
     config = task.config
     demo = task.demonstration(task.model)
     plan = dmp.rollout(config.dmp_config, demo.params, config.n_steps, config.dt).pos
@@ -73,16 +85,33 @@ def main(argv=None):
     )
     key = jax.random.key(args.seed)
     learned = box_flip.learn(task, settings, key, params=demo.params, log=log)
-    run = box_flip.runner(task, settings.backend, nthread=settings.nthread)
     n, chunk = N_TRIALS[args.quick], settings.chunk
-    k_eval = jax.random.fold_in(key, SEED_EVAL)  # same environments for both
-    initial = box_flip.evaluate(run, demo.params, k_eval, n, chunk)
-    final = box_flip.evaluate(run, learned.state.params, k_eval, n, chunk)
-    rate_i = float(initial.outcome.success.mean())
-    rate_l = float(final.outcome.success.mean())
+    k_eval = jax.random.fold_in(key, SEED_EVAL)  # same environments for both policies
+    evals, rates = {}, {}
+    for name, tk in (("", task), ("_wide", wide)):
+        run = box_flip.runner(tk, settings.backend, nthread=settings.nthread)
+        for which, p in (("initial", demo.params), ("learned", learned.state.params)):
+            evals[which + name] = box_flip.evaluate(run, p, k_eval, n, chunk)
+            rates[which + name] = float(evals[which + name].outcome.success.mean())
+    initial, final = evals["initial"], evals["learned"]
+    fric, mass = box_flip.evaluation_factors(wide, k_eval, n, chunk)
+    bins = {
+        f"success_by_{what}": {
+            w: box_flip.success_by_bin(f, evals[f"{w}_wide"].outcome.success, edges)
+            for w in ("initial", "learned")
+        }
+        for what, f, edges in (
+            ("friction", fric, box_flip.FRICTION_BINS),
+            ("mass", mass, box_flip.MASS_BINS),
+        )
+    }
+    high = float(evals["learned_wide"].outcome.success[fric >= 0.9].mean())
+    rate_i, rate_l = rates["initial"], rates["learned"]
     log(
-        f"success over {n} randomised noiseless trials: initial {rate_i:.3f}, learned {rate_l:.3f} "
-        f"(valid {initial.valid.mean():.3f} / {final.valid.mean():.3f})"
+        f"success over {n} noiseless trials, thesis-like: initial {rate_i:.3f}, learned "
+        f"{rate_l:.3f}; wide: initial {rates['initial_wide']:.3f}, learned "
+        f"{rates['learned_wide']:.3f} ({high:.3f} with friction >= 0.9; valid "
+        f"{final.valid.mean():.3f} / {evals['learned_wide'].valid.mean():.3f})"
     )
     save_learned_skill(
         args,
@@ -96,10 +125,11 @@ def main(argv=None):
         success_rate_learned=rate_l,
         n_updates=settings.n_updates,
         backend=settings.backend,
+        environments="thesis-like: box pose noise, nominal friction and mass",
     )
 
     plt = pyplot()
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    fig, ax = plt.subplots(1, 4, figsize=(20, 4))
     upd = np.arange(len(learned.curve_cost))
     ax[0].plot(upd, learned.curve_cost, "b.-", label="noiseless policy")
     ax[0].plot(upd[1:], learned.rollout_cost, "c.:", label="noisy rollouts (mean)")
@@ -119,7 +149,17 @@ def main(argv=None):
     ax[2].axhline(np.pi / 2, color="g", ls=":")
     ax[2].set(xlabel="t [s]", ylabel="|box roll| [rad]", title="box roll, 20 valid trials each")
     ax[2].legend()
-    fig.suptitle(f"PI2 box flip with chopsticks ({settings.backend}, K={settings.n_rollouts})")
+    centers = [0.5 * (b["lo"] + b["hi"]) for b in bins["success_by_friction"]["initial"]]
+    for off, w, color in ((-0.02, "initial", "k"), (0.02, "learned", "r")):
+        rate = [b["rate"] for b in bins["success_by_friction"][w]]
+        ax[3].bar(np.add(centers, off), rate, width=0.04, color=color, label=w)
+    ax[3].set(xlabel="box friction factor (wide range)", ylabel="success rate", ylim=(0, 1.02))
+    ax[3].set_title("success per friction bin", fontsize=10)
+    ax[3].legend(fontsize=8)
+    fig.suptitle(
+        f"PI2 box flip with chopsticks ({settings.backend}, K={settings.n_rollouts}; learned in "
+        "thesis-like environments, curves there)"
+    )
     save_figure(fig, args.dir, "learning_curve.png")
     clips = {}
     for res, name, wanted in ((initial, "initial", (False,)), (final, "learned", (True, False))):
@@ -143,6 +183,14 @@ def main(argv=None):
             "success_rate_initial": rate_i,
             "success_rate_learned": rate_l,
             "n_trials": n,
+            "environments": "thesis-like: box pose +-2 mm, +-0.02 rad; nominal friction, mass",
+            "success_rate_initial_wide": rates["initial_wide"],
+            "success_rate_learned_wide": rates["learned_wide"],
+            "success_rate_learned_wide_high_friction": high,
+            "n_trials_wide_high_friction": int((fric >= 0.9).sum()),
+            "environments_wide": "box pose as above; friction x0.7-1.3, mass x0.8-1.2",
+            **bins,
+            "rise_credit": config.rise_credit,
             "n_updates": settings.n_updates,
             "rollouts_per_update": settings.n_rollouts,
             "backend": settings.backend,
@@ -155,6 +203,7 @@ def main(argv=None):
             "n_valid_per_update": learned.n_valid,
             "valid_fraction_initial": float(initial.valid.mean()),
             "valid_fraction_learned": float(final.valid.mean()),
+            "valid_fraction_learned_wide": float(evals["learned_wide"].valid.mean()),
             "demo_reproduction_error": err,
             "duration_s": config.horizon,
             "control_dt_s": config.dt,

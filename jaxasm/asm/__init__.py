@@ -10,7 +10,9 @@ Notation, written once (Sec. 5.2, Table 5.1, Eq. 5.11):
     n, m       failure when more than m signals have each had |z| > z_c for n consecutive steps
 
 Shapes: traces ``[N, T, S]``, one trace ``[T, S]``, one sample ``[S]``; ``SensorStatistics`` holds
-``mean, std, m2 [T, S]``. Functions handle one trace or sample; ``jax.vmap`` batches them.
+``mean, std, m2 [T, S]``. Functions handle one trace or sample; ``jax.vmap`` batches them
+(``detect_failures`` is Table 5.1's test of a batch [N, T, S], one compile for every rule, and
+``detection_rates`` scores it against the outcomes: recall, false positives, detection time).
 
 ASMs in the loop (Sec. 5.4-5.5): ``features`` (virtual features of Tab. 5.19), ``sensor_dmp``
 (expected sensor trajectories as DMPs, the acquisition of Fig. 5.12, the switch rule that keeps
@@ -23,6 +25,8 @@ from jaxasm.asm.detection import (
     DetectorState,
     critical_value,
     detect_failure,
+    detect_failures,
+    detection_rates,
     detector_step,
     failure_condition,
     init_detector,
@@ -106,6 +110,8 @@ __all__ = [
     "best_step_scores",
     "critical_value",
     "detect_failure",
+    "detect_failures",
+    "detection_rates",
     "detector_step",
     "failure_condition",
     "feature_names",

@@ -328,3 +328,70 @@ def _advance(state: DetectorState, mean, std, x, t, z_crit, n, m) -> DetectorSta
     step = jnp.where(state.failed, state.step, jnp.where(alarm, t, -1)).astype(jnp.int32)
     nonfinite = state.nonfinite | ~jnp.isfinite(x)
     return DetectorState(run=run, failed=state.failed | alarm, step=step, nonfinite=nonfinite)
+
+
+@jax.jit
+def _detect_batch(stats, traces, confidence, n_consecutive, m_signals):
+    return jax.vmap(lambda tr: detect_failure(stats, tr, confidence, n_consecutive, m_signals))(
+        traces
+    )
+
+
+def detect_failures(stats: SensorStatistics, traces, confidence, n_consecutive, m_signals):
+    """``detect_failure`` over a batch of traces (Table 5.1), one jitted program for every rule:
+    ``confidence``, ``n_consecutive`` and ``m_signals`` are traced, so a parameter sweep
+    compiles once.
+
+    Args:
+        stats: statistics with mean, std [T, S].
+        traces: [N, T, S] aligned traces (cast to the statistics' dtype).
+        confidence, n_consecutive, m_signals: the rule (``detect_failure``).
+
+    Returns:
+        (failed [N] bool, step [N] int32: first detection step, -1 if none) as NumPy arrays.
+
+    Raises:
+        ValueError: bad shapes or rule, or statistics without a successful trial.
+    """
+    _check_rule(confidence, n_consecutive, m_signals)
+    _check_stats(stats)
+    dtype = stats.mean.dtype
+    traces = jnp.asarray(traces, dtype)
+    if traces.ndim != 3 or traces.shape[1:] != np.shape(stats.mean):
+        raise ValueError(f"traces must be [N, *{np.shape(stats.mean)}], got {traces.shape}")
+    _warn_nonfinite("traces", traces)
+    rule = (jnp.asarray(confidence, dtype), jnp.int32(n_consecutive), jnp.int32(m_signals))
+    failed, step = _detect_batch(stats, traces, *rule)
+    return np.asarray(failed), np.asarray(step)
+
+
+def detection_rates(failed, step, success, dt: float) -> dict:
+    """How a detector did on labelled trials: recall (detected failures / failures), false
+    positive rate (alarms on successes / successes), the mean detection time of the detected
+    failures (``step * dt`` seconds; Table 5.1's 2.4 s in the thesis) and the counts.
+
+    Args:
+        failed: [N] bool alarms; step: [N] detection step (ignored without an alarm).
+        success: [N] bool ground truth of each trial.
+        dt: seconds per aligned step.
+
+    Returns:
+        dict ``recall``, ``false_positive_rate``, ``mean_detection_time_s`` (NaN where
+        undefined: no failures, no successes, nothing detected), ``n_detected``,
+        ``n_false_positives``.
+    """
+    failed, success = np.asarray(failed, bool), np.asarray(success, bool)
+    step = np.asarray(step)
+    if not failed.shape == success.shape == step.shape or failed.ndim != 1:
+        raise ValueError(
+            f"failed, step and success must all be [N], got {failed.shape}, {step.shape}, "
+            f"{success.shape}"
+        )
+    fail, hit = ~success, failed & ~success
+    return dict(
+        recall=float(failed[fail].mean()) if fail.any() else float("nan"),
+        false_positive_rate=float(failed[success].mean()) if success.any() else float("nan"),
+        mean_detection_time_s=float((step[hit] * dt).mean()) if hit.any() else float("nan"),
+        n_detected=int(hit.sum()),
+        n_false_positives=int((failed & success).sum()),
+    )

@@ -11,6 +11,8 @@ from jax.scipy.special import ndtri
 from jaxasm.asm import (
     critical_value,
     detect_failure,
+    detect_failures,
+    detection_rates,
     detector_step,
     failure_condition,
     fit_statistics,
@@ -284,3 +286,38 @@ def test_detector_from_empty_statistics_is_refused_or_fires():
     # sample is out of band (NaN std), so it fires at step n - 1 instead of never.
     failed, step = jax.jit(lambda s, x: detect_failure(s, x, C, 3, 1))(empty, trace)
     assert bool(failed) and int(step) == 2
+
+
+def test_detect_failures_is_vmapped_detect_failure_for_every_rule():
+    """The batched form equals ``detect_failure`` trace by trace, for several rules through the
+    one compiled program, and refuses bad input before tracing."""
+    rng = np.random.default_rng(3)
+    stats = unit_stats()
+    traces = rng.normal(size=(6, T, S)).astype(np.float32) * 1.5
+    traces[2, 5:, :4] = 9.0  # a planted failure
+    for c, n, m in ((C, 3, 2), (1e-3, 1, 0), (0.5, 4, 5)):
+        failed, step = detect_failures(stats, traces, c, n, m)
+        assert isinstance(failed, np.ndarray) and failed.shape == (6,) and step.dtype == np.int32
+        for k in range(6):
+            f1, s1 = detect_failure(stats, jnp.asarray(traces[k]), c, n, m)
+            assert bool(f1) == failed[k] and int(s1) == step[k]
+    assert detect_failures(stats, traces, C, 3, 2)[0][2]
+    with pytest.raises(ValueError, match="traces"):
+        detect_failures(stats, traces[:, :-1], C, 3, 2)
+    with pytest.raises(ValueError):
+        detect_failures(stats, traces, 1.5, 3, 2)
+
+
+def test_detection_rates_by_hand():
+    success = np.array([True, True, True, True, False, False])
+    failed = np.array([False, True, False, False, True, False])
+    step = np.array([-1, 4, -1, -1, 10, -1])
+    res = detection_rates(failed, step, success, 0.5)
+    assert res["recall"] == 0.5 and res["false_positive_rate"] == 0.25
+    assert res["mean_detection_time_s"] == 5.0
+    assert res["n_detected"] == 1 and res["n_false_positives"] == 1
+    none = detection_rates(np.zeros(2, bool), np.full(2, -1), np.ones(2, bool), 0.5)
+    assert math.isnan(none["recall"]) and math.isnan(none["mean_detection_time_s"])
+    assert none["false_positive_rate"] == 0.0
+    with pytest.raises(ValueError, match="all be"):
+        detection_rates(failed, step[:-1], success, 0.5)

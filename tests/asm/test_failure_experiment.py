@@ -1,5 +1,6 @@
 """The failure_detection experiment's bookkeeping (recall, false positives, detection and lead
-times) against a hand count, and its detector against Table 5.1 on a planted failure."""
+times) against a hand count, and the batched detector it uses (``asm.detect_failures``) against
+Table 5.1 on a planted failure."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -32,9 +33,9 @@ def test_detect_finds_a_planted_failure_at_the_expected_step():
     good = rng.normal(size=(100, 12)).astype(np.float32) * 0.5
     bad = good.copy()
     bad[30:, :7] += 100.0  # 7 > m = 5 signals far out from step 30 on
-    failed, step = fd.detect(stats, np.stack([good, bad]), 1e-8, 3, 5)
+    failed, step = asm.detect_failures(stats, np.stack([good, bad]), 1e-8, 3, 5)
     np.testing.assert_array_equal(failed, [False, True])
     assert step[1] == 32  # out at 30, 31, 32: n = 3 consecutive steps
     short = good.copy()
     short[30:32, :7] += 100.0  # only n - 1 steps out
-    assert not fd.detect(stats, short[None], 1e-8, 3, 5)[0][0]
+    assert not asm.detect_failures(stats, short[None], 1e-8, 3, 5)[0][0]

@@ -37,6 +37,12 @@ DESIGN.md errata:
                a_g = sum over both grippers of |band-passed accelerometer|^2 (``band_pass``).
                The state cost is a rate times the control period dt_ctrl, so the weights do not
                depend on the control rate (at the thesis's 100 Hz IMU rate the factor is 0.01).
+    Shaping (a modelling choice, ``rise_cost``; ``BoxFlipConfig.rise_credit``, default w2):
+               phi_T += w2 max(1 - gamma_max / BALANCE, 0), so a box that rose close to the
+               balance point (67 degrees) and fell back costs less than one that never moved.
+               Without it, no rollout of the early updates succeeds in the thesis-like
+               environments and PI² learns only gentleness (it pushed less: 0 % success after 12
+               updates, and the wide-range success fell from 0.28 to 0.0, seed 11).
 Costs[t] holds phi(t), with phi_T added at the last step (the ``jaxasm.pi2`` convention).
 
 Success (``success``): |gamma_T - pi/2| < 0.1 (f = 0) and gamma_max - pi/2 < ``OVERSHOOT_TOL``
@@ -45,8 +51,15 @@ Success (``success``): |gamma_T - pi/2| < 0.1 (f = 0) and gamma_max - pi/2 < ``O
 Randomisation (per rollout, ``reset`` and ``randomize``): box pose +-2 mm, +-0.02 rad
 (``TASK_NOISE``; the scene default +-5 mm is larger than the few millimetres of push the flip
 relies on: the position servos then either miss the box or shove it across the table), box
-friction x0.7-1.3 and mass x0.8-1.2 (``sim.DEFAULT_RANDOMIZATION``). ``tasks.batch_environments``
-draws them with the key splits of ``sim.reset_batch``.
+friction x0.7-1.3 and mass x0.8-1.2 (``sim.DEFAULT_RANDOMIZATION``, the "wide" range).
+``tasks.batch_environments`` draws them with the key splits of ``sim.reset_batch``. The
+"thesis-like" environments (``randomization=None``, ``THESIS_LIKE``) keep the pose noise and the
+nominal friction and mass: the thesis flipped one box on one table, its trials varied by the box
+pose and the robot. In the wide range no push up the near face wins a box whose friction factor
+is below 0.9 (the tips slide up the face and over its top edge while the box slides; 0 of the
+trials below 0.9 for each of 7 demonstration shapes tried: contact height 2-4.5 cm, push 2-8 mm,
+lift 2-12 mm, sweep 1.25-1.4 rad), so about a third of the wide draws are unwinnable for this
+strategy (``success_by_bin`` reports success per friction and mass bin).
 
 Protocol (``jaxasm.sim.tasks.base``):
 
@@ -127,6 +140,10 @@ FAILURE_TYPES = ("success", "slid", "fell_back", "chopstick_slip", "overshot")
 ROSE = 0.3  # rad: a box that never rolled this far slid (or stood) instead of tipping
 BALANCE = float(np.deg2rad(67.0))  # rad: past it the box falls onto its far face by itself
 CONTACT_PRESSURE = 1.0  # N: a pad reading less is off the box (pressed, the pads read ~10 N)
+THESIS_LIKE = None  # ``BoxFlipConfig.randomization`` of the thesis-like environments (docstring)
+# Bin edges of the wide range's factors for ``success_by_bin`` (friction x0.7-1.3, mass x0.8-1.2).
+FRICTION_BINS = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
+MASS_BINS = (0.8, 0.9, 1.0, 1.1, 1.2)
 
 
 def _check_positive(name, value, kind=float):
@@ -161,6 +178,8 @@ class BoxFlipConfig:
         height, depth, lift, follow, withdraw: shape of the demonstration
             (``demonstration_poses``): contact height on the near face (m), push into the face
             and up along it (m), sweep angle (rad) and withdrawal distance (m).
+        rise_credit: weight of the shaping term ``rise_cost`` added to Eq. (4.6) (default w2;
+            0 gives the corrected Eq. 4.6 alone).
     """
 
     duration: float = 4.0
@@ -175,12 +194,15 @@ class BoxFlipConfig:
     lift: float = 0.002
     follow: float = 1.25
     withdraw: float = 0.05
+    rise_credit: float = W2
 
     def __post_init__(self):
         _check_positive("n_substeps", self.n_substeps, int)
         _check_positive("n_basis", self.n_basis, int)
         for name in ("duration", "timestep", "s_min", "height", "follow"):
             _check_positive(name, getattr(self, name))
+        if not (math.isfinite(self.rise_credit) and self.rise_credit >= 0):
+            raise ValueError(f"rise_credit must be finite and >= 0, got {self.rise_credit!r}")
         if not self.s_min < 1:
             raise ValueError(f"s_min must lie in (0, 1), got {self.s_min!r}")
         if not isinstance(self.reset_noise, env.ResetNoise):
@@ -431,11 +453,28 @@ def box_roll(quat: jax.Array) -> jax.Array:
     return jnp.arctan2(2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
-def terminal_cost(gamma: jax.Array) -> jax.Array:
-    """Corrected Eq. (4.6) from the roll history gamma [..., T] (radians, >= 0) -> [...]."""
+def terminal_cost(gamma: jax.Array, rise_credit: float = 0.0) -> jax.Array:
+    """Corrected Eq. (4.6) from the roll history gamma [..., T] (radians, >= 0) -> [...],
+    plus ``rise_credit * max(1 - gamma_max / BALANCE, 0)`` (``rise_cost``; 0: Eq. 4.6 alone)."""
     over = jnp.maximum(jnp.max(gamma, -1) - 0.5 * jnp.pi, 0.0)
     f = (jnp.abs(gamma[..., -1] - 0.5 * jnp.pi) >= UPRIGHT_TOL).astype(gamma.dtype)
-    return W1 * over**10 + W2 * f
+    return W1 * over**10 + W2 * f + rise_cost(gamma, rise_credit)
+
+
+def rise_cost(gamma: jax.Array, weight: float = W2) -> jax.Array:
+    """Shaping term added to Eq. (4.6) (a modelling choice, ``BoxFlipConfig.rise_credit``):
+    ``weight * max(1 - gamma_max / BALANCE, 0)`` from the roll history gamma [..., T] -> [...].
+
+    The corrected Eq. (4.6) charges w2 for every flip that does not end upright, whether the box
+    never moved or rose to 1.1 rad and fell back just short of the balance point; when no noisy
+    rollout of an update succeeds (the replayed demonstration succeeds in about 3 % of the
+    thesis's trials, 0 of 200 of ours without friction and mass draws), PI² then sees only the
+    gentleness terms of Eq. (4.7) and learns to push less. This term orders the failures by how
+    far the box rose; it is zero for every box that passed the balance point, so it never
+    changes the cost of a success.
+    """
+    gamma_max = jnp.max(gamma, -1)
+    return weight * jnp.maximum(1.0 - gamma_max / BALANCE, 0.0)
 
 
 def success(gamma: jax.Array) -> jax.Array:
@@ -609,7 +648,7 @@ def cost(config: BoxFlipConfig, model: BoxFlipModel, trace: Trace):
     c = state_cost(
         world.box_lin_acc, pads(model, trace.sensors), gripper_acc(model, trace.sensors), config.dt
     )
-    c = c.at[-1].add(terminal_cost(world.gamma))
+    c = c.at[-1].add(terminal_cost(world.gamma, config.rise_credit))
     return c, ~trace.diverged & jnp.all(jnp.isfinite(c))
 
 
@@ -860,8 +899,8 @@ class LearnSettings:
     Attributes:
         backend: ``"native"`` (CPU, MuJoCo C rollouts) or ``"mjx"`` (jitted MJX, for a GPU).
         n_rollouts: K noisy rollouts per update.
-        n_updates: PI² updates.
-        n_curve: randomised noiseless rollouts per point of the learning curve (Fig. 4.18).
+        n_updates: PI² updates (26: the thesis's run, Sec. 4.3.6).
+        n_curve: randomised noiseless rollouts per point of the learning curve (32, Fig. 4.18).
         chunk: evaluation batch size (one MJX compile per batch size).
         noise_scale: factor on the exploration std of Sec. 4.3.6.
         noise_decay: exploration decay per update.
@@ -870,8 +909,8 @@ class LearnSettings:
 
     backend: str = "native"
     n_rollouts: int = 16
-    n_updates: int = 12
-    n_curve: int = 16
+    n_updates: int = 26
+    n_curve: int = 32
     chunk: int = 100
     noise_scale: float = 1.0
     noise_decay: float = 0.95
@@ -890,7 +929,7 @@ class LearnSettings:
 
 QUICK = LearnSettings()
 # Two MJX batch sizes (K for learning, 512 for the curve and the evaluation): two compiles.
-FULL = LearnSettings(backend="mjx", n_rollouts=2048, n_updates=20, n_curve=512, chunk=512)
+FULL = LearnSettings(backend="mjx", n_rollouts=2048, n_curve=512, chunk=512)
 
 
 def exploration_std(scale: float = 1.0) -> tuple[float, ...]:
@@ -939,6 +978,46 @@ def evaluate(run: Callable, params: dmp.DMPParams, key: jax.Array, n: int, chunk
     for i, start in enumerate(range(0, n, chunk)):
         out.append(run(tile(params, min(chunk, n - start)), jax.random.fold_in(key, i)))
     return jax.tree.map(lambda *a: np.concatenate(a), *out)
+
+
+def evaluation_factors(task: Task, key: jax.Array, n: int, chunk: int):
+    """The friction and mass factors [n] (of the box's first geom and body) of the environments
+    ``evaluate(run, params, key, n, chunk)`` draws (``draw_randomization`` per chunk)."""
+    fric, mass = [], []
+    for i, start in enumerate(range(0, n, chunk)):
+        k = jax.random.fold_in(key, i)
+        b = min(chunk, n - start)
+        _, f, m = draw_randomization(task.config, task.model, task.mj_model, k, b)
+        fric.append(f[:, 0])
+        mass.append(m[:, 0])
+    return np.concatenate(fric), np.concatenate(mass)
+
+
+def success_by_bin(factor, success, edges) -> list[dict]:
+    """Success per bin of a randomisation factor: for each [edges[i], edges[i + 1]) (the last
+    bin closed) a dict ``lo``, ``hi``, ``n`` (trials), ``successes`` and ``rate`` (NaN if empty).
+
+    Args:
+        factor: [N] factor of each trial (friction or mass scale).
+        success: [N] bool outcome of each trial.
+        edges: increasing bin edges (at least two).
+    """
+    factor, success = np.asarray(factor, np.float64), np.asarray(success, bool)
+    edges = np.asarray(edges, np.float64)
+    if factor.shape != success.shape or factor.ndim != 1:
+        raise ValueError(
+            f"factor and success must both be [N], got {factor.shape} and {success.shape}"
+        )
+    if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
+        raise ValueError(f"edges must be increasing with at least two values, got {edges}")
+    out = []
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        last = i == edges.size - 2
+        inside = (factor >= lo) & ((factor <= hi) if last else (factor < hi))
+        k, won = int(inside.sum()), int(success[inside].sum())
+        rate = won / k if k else float("nan")
+        out.append({"lo": float(lo), "hi": float(hi), "n": k, "successes": won, "rate": rate})
+    return out
 
 
 class Learned(NamedTuple):

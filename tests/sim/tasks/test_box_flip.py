@@ -59,12 +59,14 @@ def test_registered_and_config_checked():
         tasks.load("box_flip", n_kernels=3)
 
 
-def _terminal_numpy(gamma):
-    """Independent float64 form of the corrected Eq. (4.6)."""
+def _terminal_numpy(gamma, rise_credit=0.0):
+    """Independent float64 form of the corrected Eq. (4.6), plus the rise shaping term
+    ``rise_credit * max(1 - gamma_max / 67 degrees, 0)``."""
     gamma = np.asarray(gamma, np.float64)
     over = max(gamma.max() - np.pi / 2, 0.0)
     f = 1.0 if abs(gamma[-1] - np.pi / 2) >= 0.1 else 0.0
-    return 50.0 * over**10 + 200.0 * f
+    rise = rise_credit * max(1.0 - gamma.max() / np.deg2rad(67.0), 0.0)
+    return 50.0 * over**10 + 200.0 * f + rise
 
 
 @pytest.mark.parametrize("jit", [False, True])
@@ -86,6 +88,70 @@ def test_terminal_cost_corrected_eq_4_6(jit):
     assert got[3] > got[1]
     succ = np.asarray(bf.success(jnp.asarray(cases)))
     np.testing.assert_array_equal(succ, [True, False, False, False, True])
+
+
+def test_rise_cost_orders_failures_and_spares_successes():
+    """The shaping term added to Eq. (4.6): w2 (1 - gamma_max / balance)^+, the NumPy form for
+    each case; zero for a success (past the balance point) and for a box that passed it and
+    fell on; a box that rose to 1.1 rad and fell back costs less than one that never moved."""
+    t = np.linspace(0, 1, 50)
+    never = 0.02 * np.sin(np.pi * t)
+    fell_back = 1.1 * np.sin(np.pi * t)  # rose to 1.1 rad, back to flat
+    half = 0.6 * np.sin(np.pi * t)
+    upright = np.pi / 2 * t
+    cases = np.stack([never, half, fell_back, upright])
+    got = np.asarray(bf.terminal_cost(jnp.asarray(cases, jnp.float32), 200.0))
+    want = np.array([_terminal_numpy(g, 200.0) for g in cases])
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+    assert got[0] > got[1] > got[2] > 200.0 > got[3] == 0.0
+    np.testing.assert_allclose(
+        np.asarray(bf.rise_cost(jnp.asarray(cases, jnp.float32))), want - _eq46(cases), atol=1e-4
+    )
+    with pytest.raises(ValueError, match="rise_credit"):
+        bf.BoxFlipConfig(rise_credit=-1.0)
+    with pytest.raises(ValueError, match="rise_credit"):
+        bf.BoxFlipConfig(rise_credit=float("nan"))
+
+
+def _eq46(cases):
+    return np.array([_terminal_numpy(g) for g in cases])
+
+
+def test_success_by_bin_counts_like_numpy_histogram():
+    rng = np.random.default_rng(0)
+    factor = rng.uniform(0.7, 1.3, 500)
+    factor[:3] = (0.7, 1.3, 1.0)  # the edges: first bin's low, last bin's high, an inner edge
+    success = rng.random(500) < factor - 0.6
+    edges = bf.FRICTION_BINS
+    got = bf.success_by_bin(factor, success, edges)
+    n, _ = np.histogram(factor, edges)  # NumPy closes the last bin too
+    won, _ = np.histogram(factor[success], edges)
+    assert [b["n"] for b in got] == n.tolist()
+    assert [b["successes"] for b in got] == won.tolist()
+    np.testing.assert_allclose([b["rate"] for b in got], won / n)
+    assert [b["lo"] for b in got] == list(edges[:-1]) and got[-1]["hi"] == edges[-1]
+    empty = bf.success_by_bin(np.array([0.75]), np.array([True]), (0.7, 0.8, 0.9))
+    assert empty[0]["rate"] == 1.0 and np.isnan(empty[1]["rate"]) and empty[1]["n"] == 0
+    with pytest.raises(ValueError, match="edges"):
+        bf.success_by_bin(factor, success, (1.0, 0.9))
+    with pytest.raises(ValueError, match="factor and success"):
+        bf.success_by_bin(factor, success[:-1], edges)
+
+
+def test_evaluation_factors_are_the_draws_of_each_chunk(task):
+    """``evaluation_factors`` returns the friction and mass factors ``evaluate`` uses: chunk i's
+    draws from fold_in(key, i), within the randomisation's ranges."""
+    key = jax.random.key(5)
+    fric, mass = bf.evaluation_factors(task, key, 5, 2)
+    parts = [
+        bf.draw_randomization(task.config, task.model, task.mj_model, jax.random.fold_in(key, i), b)
+        for i, b in enumerate((2, 2, 1))
+    ]
+    np.testing.assert_array_equal(fric, np.concatenate([p[1][:, 0] for p in parts]))
+    np.testing.assert_array_equal(mass, np.concatenate([p[2][:, 0] for p in parts]))
+    lo, hi = task.config.randomization.friction
+    assert fric.shape == (5,) and np.all((fric >= lo) & (fric <= hi))
+    assert len(set(fric.tolist())) == 5
 
 
 def test_band_pass_removes_offset_and_passes_50hz():
@@ -170,7 +236,7 @@ def test_protocol_signals_and_costs(task, mjx_batch):
     hp = np.asarray(bf.band_pass(jnp.asarray(acc, jnp.float32), config.dt))  # tested below
     lin = np.asarray(trace.world.box_lin_acc[0], np.float64)
     want = (0.1 * (lin**2).sum(-1) + pad.sum(-1) + 0.1 * (hp**2).sum(-1)) * config.dt
-    want[-1] += _terminal_numpy(trace.world.gamma[0])
+    want[-1] += _terminal_numpy(trace.world.gamma[0], config.rise_credit)
     np.testing.assert_allclose(costs[0], want, rtol=1e-5, atol=1e-6)
     assert pad[0].sum() == pytest.approx(40.0, rel=1e-3)  # at rest each pad holds its 10 N grip
     assert out.gamma_max[0] == pytest.approx(np.max(trace.world.gamma[0]))
