@@ -22,7 +22,10 @@ successes), ``mean_detection_time_s`` (seconds from the start, over detected fai
 the detection before the box fell back (for failures whose box rose by more than 0.3 rad and fell
 back: time of its highest roll minus detection time), ``by_failure_type`` (test failures and
 detections per ``box_flip.FAILURE_TYPES`` entry: slid, fell back, chopstick slip, overshot) and
-the sweep.
+the sweep. The failure types come from ground truth the detector never sees: the box roll and
+MuJoCo contact sensors between each chopstick and the box (``BoxWorld.tip_contact``); a
+chopstick slip (the thesis's failure) is a box that rose and had lost both chopsticks at its
+highest roll.
 """
 
 from __future__ import annotations
@@ -88,8 +91,8 @@ def record(task, run, params, key, n_trials, chunk):
     gamma = res.trace.world.gamma[keep]
     phi_t = np.asarray(box_flip.terminal_cost(jnp.asarray(gamma)))
     n_div = int((~keep).sum())
-    roll_pads = tasks.Trace(None, res.trace.world, res.trace.sensors, None, None)  # all it reads
-    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, roll_pads))
+    world = tasks.Trace(None, res.trace.world, None, None, None)  # all it reads
+    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, world))
     return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep], kinds[keep]
 
 
@@ -140,7 +143,7 @@ def main(argv=None):
     names, dt_sim = task.model.robot_names, task.config.dt
     key = jax.random.key(args.seed)
     params, source = learned_policy(settings, Path(args.out) / "skills" / "box_flip", key)
-    n_rec = 200 if args.quick else 2048
+    n_rec = 400 if args.quick else 2048  # half of them test trials (>= 200, issue 19)
     log(f"learned box flip ({source}); recording {n_rec} randomised trials")
     run = box_flip.runner(task, settings.backend, nthread=settings.nthread)
     traces, success, phi_t, gamma, n_div, qpos, kinds = record(

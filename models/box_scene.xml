@@ -37,6 +37,10 @@
 
   <sensor>
     <accelerometer name="box_acc" site="box_imu"/>
+    <!-- Ground truth, not robot signals: does each chopstick touch the box (contacts found)?
+         They tell the thesis's failure, the chopsticks slipping off the box (Sec. 5.2.1). -->
+    <contact name="chopstick1_box" geom1="chopstick1" geom2="box_geom" data="found" num="1"/>
+    <contact name="chopstick2_box" geom1="chopstick2" geom2="box_geom" data="found" num="1"/>
   </sensor>
 
   <keyframe>

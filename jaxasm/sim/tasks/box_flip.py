@@ -67,10 +67,11 @@ Protocol (``jaxasm.sim.tasks.base``):
   physics, 4 ms control, 60 kernels) and ``load -> (MjModel, BoxFlipModel)`` (static ids and the
   ``mjx.Model``);
 * ``rollout(config, model, state, params: DMPParams) -> Trace``: the DMP's tip-pose plan [T, 12]
-  tracked by the pose servos; ``trace.plan`` [T, 12], ``trace.world`` ``BoxWorld`` (box roll and
-  IMU: they define success and cost, never a detector input), ``trace.sensors`` [T, 46] every
-  robot signal (``model.robot_names``: servo position, velocity and effort of both grippers, the
-  gripper accelerometers and the four pads), read after each control step;
+  tracked by the pose servos; ``trace.plan`` [T, 12], ``trace.world`` ``BoxWorld`` (box roll,
+  IMU and chopstick-box contacts: they define success, cost and failure type, never a detector
+  input), ``trace.sensors`` [T, 46] every robot signal (``model.robot_names``: servo position,
+  velocity and effort of both grippers, the gripper accelerometers and the four pads), read
+  after each control step;
 * ``cost`` Eq. (4.6) + (4.7); ``outcome -> BoxFlipOutcome``; ``demonstration``: the hand-designed
   flip and its DMP (``dmp.fit`` by ridge regression).
 
@@ -139,7 +140,6 @@ TASK_NOISE = env.ResetNoise(object_pos=0.002, object_yaw=0.02)
 FAILURE_TYPES = ("success", "slid", "fell_back", "chopstick_slip", "overshot")
 ROSE = 0.3  # rad: a box that never rolled this far slid (or stood) instead of tipping
 BALANCE = float(np.deg2rad(67.0))  # rad: past it the box falls onto its far face by itself
-CONTACT_PRESSURE = 1.0  # N: a pad reading less is off the box (pressed, the pads read ~10 N)
 THESIS_LIKE = None  # ``BoxFlipConfig.randomization`` of the thesis-like environments (docstring)
 # Bin edges of the wide range's factors for ``success_by_bin`` (friction x0.7-1.3, mass x0.8-1.2).
 FRICTION_BINS = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
@@ -258,6 +258,8 @@ class BoxFlipModel:
         grip_force: home force of the grip motors (N).
         box_body: body id of the box.
         box_acc: sensordata address of the box IMU accelerometer (3 values).
+        box_contact: sensordata address of the two chopstick-box contact sensors (contacts
+            found, 0 or 1 each; ground truth like the box IMU, not robot signals).
         robot_signals: sensordata addresses of every robot signal (servo position, velocity,
             effort of both grippers; gripper accelerometers; pad sensors), in ``robot_names``
             order. The box IMU and pose are excluded (they define success, Sec. 5.2).
@@ -276,6 +278,7 @@ class BoxFlipModel:
     grip_force: float = dataclasses.field(metadata=dict(static=True))
     box_body: int = dataclasses.field(metadata=dict(static=True))
     box_acc: int = dataclasses.field(metadata=dict(static=True))
+    box_contact: int = dataclasses.field(metadata=dict(static=True))
     robot_signals: tuple = dataclasses.field(metadata=dict(static=True))
     robot_names: tuple = dataclasses.field(metadata=dict(static=True))
     gripper_acc: tuple = dataclasses.field(metadata=dict(static=True))
@@ -287,6 +290,13 @@ def _columns(names: list[str], wanted: list[str]) -> tuple[int, int]:
     if names[start : start + len(wanted)] != wanted:
         raise ValueError(f"signals {wanted} must be contiguous in the robot signals")
     return start, start + len(wanted)
+
+
+def _box_contact(spec: SceneSpec) -> int:
+    start = sensor_slice(spec, "chopstick1_box").start
+    if sensor_slice(spec, "chopstick2_box").start != start + 1:
+        raise ValueError("the chopstick-box contact sensors must be adjacent, chopstick 1 first")
+    return start
 
 
 def load(config: BoxFlipConfig) -> tuple[mujoco.MjModel, BoxFlipModel]:
@@ -334,6 +344,7 @@ def load(config: BoxFlipConfig) -> tuple[mujoco.MjModel, BoxFlipModel]:
         grip_force=float(mj_model.key_ctrl[spec.home_key][grip[0]]),
         box_body=named(mujoco.mjtObj.mjOBJ_BODY, "box"),
         box_acc=sensor_slice(spec, "box_acc").start,
+        box_contact=_box_contact(spec),
         robot_signals=tuple(adr),
         robot_names=tuple(names),
         gripper_acc=_columns(names, [f"cs{c}_acc_{ax}" for c in (1, 2) for ax in "xyz"]),
@@ -512,11 +523,13 @@ class BoxWorld(NamedTuple):
         gamma: [T] |roll| of the box after each step (radians).
         box_lin_acc: [T, 3] box linear acceleration from its IMU, world frame, gravity removed.
         box_pos: [T, 3] position of the box's centre (m), whether it tipped or slid.
+        tip_contact: [T, 2] whether chopstick 1, 2 touches the box (1.0) or not (0.0).
     """
 
     gamma: jax.Array
     box_lin_acc: jax.Array
     box_pos: jax.Array
+    tip_contact: jax.Array
 
 
 class BoxFlipOutcome(NamedTuple):
@@ -535,23 +548,23 @@ class BoxFlipOutcome(NamedTuple):
 
 def failure_type(model: BoxFlipModel, trace: Trace) -> jax.Array:
     """[] int32 index into ``FAILURE_TYPES`` of one rollout (vmap for [B]), from the box roll
-    and the pad pressures:
+    and the chopstick-box contacts (``BoxWorld.tip_contact``; ``model`` is unused, kept for the
+    signature of the other per-rollout functions):
 
     * ``success``: upright at the end without overshoot (``success``);
     * ``overshot``: rolled more than ``OVERSHOOT_TOL`` past upright;
     * ``slid``: never rolled ``ROSE`` (the box slid or stood);
-    * ``chopstick_slip``: while the box was tilted (``ROSE`` to ``BALANCE``) and still rising
-      to its highest roll, no pad pressed it (every pad below ``CONTACT_PRESSURE``): both
-      chopsticks slipped off the box, the failure of the thesis's Sec. 5.2.1;
-    * ``fell_back``: it rose, the chopsticks kept contact up to its highest roll, and it fell back
-      short of the balance point.
+    * ``chopstick_slip``: it rose at least ``ROSE`` and, at its highest roll, neither chopstick
+      touched it: the chopsticks slipped off the tilted box, which fell back (the failure of the
+      thesis's Sec. 5.2.1, "the chopsticks lost contact with the box causing it to fall back");
+    * ``fell_back``: it rose, a chopstick still touched it at its highest roll, and it fell back
+      short of the balance point (the push ended too early or too low).
     """
+    del model
     gamma = trace.world.gamma
     peak = jnp.argmax(gamma)
     g_max = gamma[peak]
-    pressed = jnp.max(pads(model, trace.sensors), axis=-1) >= CONTACT_PRESSURE  # [T]
-    rising = jnp.arange(gamma.shape[0]) < peak
-    slipped = jnp.any(rising & (gamma >= ROSE) & (gamma < BALANCE) & ~pressed)
+    slipped = jnp.max(trace.world.tip_contact[peak]) < 0.5
     kind = jnp.where(slipped, 3, 2)
     kind = jnp.where(g_max < ROSE, 1, kind)
     kind = jnp.where(g_max - 0.5 * jnp.pi >= OVERSHOOT_TOL, 4, kind)
@@ -633,7 +646,8 @@ def rollout(
         box = model.box_body
         g = -model.mjx.opt.gravity  # (0, 0, +g): what an accelerometer at rest reads
         lin = d.xmat[box] @ sd[model.box_acc : model.box_acc + 3] - g
-        world = BoxWorld(jnp.abs(box_roll(d.xquat[box])), lin, d.xpos[box])
+        touch = jnp.minimum(sd[model.box_contact : model.box_contact + 2], 1.0)
+        world = BoxWorld(jnp.abs(box_roll(d.xquat[box])), lin, d.xpos[box], touch)
         return (new, ctrl_state), (world, sd[robot_adr], ~new.diverged, d.qpos)
 
     init = (state, init_controller(spec, state.data))
@@ -874,6 +888,9 @@ def native_batch(
             gamma=np.abs(np.asarray(box_roll(quat))).astype(np.float32),
             box_lin_acc=lin.astype(np.float32),
             box_pos=q[..., box : box + 3].astype(np.float32),
+            tip_contact=np.minimum(sd[..., model.box_contact : model.box_contact + 2], 1.0).astype(
+                np.float32
+            ),
         ),
         sensors=sd[..., np.asarray(model.robot_signals)].astype(np.float32),
         valid=np.broadcast_to(~diverged[:, None], (b, n_steps)),

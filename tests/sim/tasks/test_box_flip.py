@@ -259,6 +259,9 @@ def test_mjx_agrees_with_native_mujoco(task, policy, mjx_batch):
     np.testing.assert_allclose(world.gamma[0], mjx_world.gamma[0], atol=1e-5)
     # Both rows start from the same perturbed box pose (row 1 stays there, frozen in MJX).
     np.testing.assert_allclose(world.box_pos, mjx_world.box_pos, atol=2e-5)
+    # Chopstick-box contacts (MuJoCo's contact sensor): 40 ms in, neither chopstick touches yet.
+    np.testing.assert_array_equal(world.tip_contact[0], mjx_world.tip_contact[0])
+    assert not np.any(world.tip_contact[0])
     # The recorded configurations: the box's free-joint position is the box's position, and the
     # two back-ends record the same configurations (what a rendered rollout shows).
     box = model.spec.object_qpos[0]
@@ -361,32 +364,47 @@ def test_demonstration_sweeps_the_face_point_about_the_far_edge(task, demo4):
     assert float(demo4.params.tau) == pytest.approx((config.n_steps - 1) * config.dt)
 
 
-def test_failure_types_from_roll_and_pad_pressure(task):
-    """``failure_type`` on hand-made histories: one of each type, decided by the roll and by
-    whether any pad still pressed the box while it was tilted and rising."""
-    t = np.linspace(0.0, 1.0, 101)
-    lo, hi = task.model.pads
-    n_sensors = len(task.model.robot_names)
+def test_tip_contact_while_the_box_rises():
+    """``BoxWorld.tip_contact`` (MuJoCo's contact sensor on each chopstick-box geom pair) in the
+    4 s demonstration flip, native back-end: the box only rolls up when pushed, so a chopstick
+    touches it at (almost) every step its roll rises fast below the balance point (measured
+    0.97; the rest are steps of momentum after a touch), and the readings are 0/1 and switch."""
+    task = tasks.load("box_flip", randomization=None)
+    demo = task.demonstration(task.model)
+    params = jax.tree.map(lambda x: np.stack([x, x]), demo.params)
+    batch = bf.native_batch(task.config, task.model, task.mj_model, params, jax.random.key(0))
+    for gamma, touch in zip(batch.trace.world.gamma, batch.trace.world.tip_contact):
+        assert set(np.unique(touch)) == {0.0, 1.0}
+        rising = (np.diff(gamma) > 2e-3) & (gamma[1:] < bf.BALANCE)
+        assert rising.sum() > 100
+        assert touch[1:][rising].max(-1).mean() > 0.9
 
-    def trace(gamma, pressed):
-        sensors = np.zeros((t.size, n_sensors), np.float32)
-        sensors[:, lo:hi] = np.where(np.asarray(pressed)[:, None], 10.0, 0.0)
-        world = bf.BoxWorld(jnp.asarray(gamma, jnp.float32), jnp.zeros((t.size, 3)),
-                            jnp.zeros((t.size, 3)))  # fmt: skip
-        return tasks.Trace(None, world, jnp.asarray(sensors), None, jnp.asarray(False))
+
+def test_failure_types_from_roll_and_tip_contact(task):
+    """``failure_type`` on hand-made histories: one of each type, decided by the roll and by
+    whether a chopstick still touched the box at its highest roll."""
+    t = np.linspace(0.0, 1.0, 101)
+
+    def trace(gamma, touching):
+        contact = np.zeros((t.size, 2), np.float32)
+        contact[:, 1] = np.asarray(touching, np.float32)  # chopstick 2 alone is enough
+        z3 = jnp.zeros((t.size, 3))
+        world = bf.BoxWorld(jnp.asarray(gamma, jnp.float32), z3, z3, jnp.asarray(contact))
+        return tasks.Trace(None, world, None, None, jnp.asarray(False))
 
     up = np.minimum(t / 0.8, 1.0) * np.pi / 2  # rises to upright and stays
     rise_fall = np.where(t < 0.5, t / 0.5 * 1.0, np.maximum(1.0 - (t - 0.5) / 0.2, 0.0))
     touching = np.ones(t.size, bool)
-    released = (t < 0.2) | (t > 0.5)  # no pad pressed from 0.2 s on, before the peak at 0.5 s
+    peak = int(np.argmax(rise_fall))
+    lost = np.arange(t.size) < peak - 3  # contact lost just before the peak at 0.5 s
     cases = {
         "success": (up, touching),
         "slid": (0.2 * t, touching),
         "fell_back": (rise_fall, touching),
-        "chopstick_slip": (rise_fall, released),
+        "chopstick_slip": (rise_fall, lost),
         "overshot": (np.minimum(t / 0.8, 1.0) * (np.pi / 2 + 0.5), touching),
-        # Pads released only after the peak (the tips withdraw): still fell back, not a slip.
-        "fell_back_late_release": (rise_fall, t < 0.55),
+        # Contact lost only after the peak (the box falls away from the tips): fell back.
+        "fell_back_late_release": (rise_fall, np.arange(t.size) <= peak),
     }
     kind = jax.jit(bf.failure_type)
     for name, (gamma, pressed) in cases.items():
