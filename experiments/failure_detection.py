@@ -26,6 +26,16 @@ the sweep. The failure types come from ground truth the detector never sees: the
 MuJoCo contact sensors between each chopstick and the box (``BoxWorld.tip_contact``); a
 chopstick slip (the thesis's failure) is a box that rose and had lost both chopsticks at its
 highest roll.
+
+Measured (quick, seed 0, 2-core CPU, 25 s): 400 recorded trials of the learned flip in the wide
+range (64 % successes), 200 test trials with 78 failures; thesis parameters: recall 0.910
+(71 / 78), no false positive (0 / 122), mean detection 2.27 s after the start (thesis: 11 / 11,
+none, 2.4 s). Per type: slid 68 / 68, chopstick slip 1 / 1, fell back 2 / 9. The missed
+fall-backs are near-balance flips: the box peaks at 1.13-1.18 rad (the balance point is
+1.17) at the end of the push (3.07 s) with a chopstick still touching it, then falls away from
+the tips; during the push at most 1-5 signals leave the band (the successes reach 17 at single
+steps), and after the peak none does, so no robot signal of this set tells them from a success.
+The sweep reaches recall 1.0 only at a false-positive rate of 9 % or more (c = 1e-2).
 """
 
 from __future__ import annotations

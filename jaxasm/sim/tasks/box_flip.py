@@ -146,6 +146,10 @@ FRICTION_BINS = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
 MASS_BINS = (0.8, 0.9, 1.0, 1.1, 1.2)
 
 
+def _is_real(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def _check_positive(name, value, kind=float):
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -201,7 +205,8 @@ class BoxFlipConfig:
         _check_positive("n_basis", self.n_basis, int)
         for name in ("duration", "timestep", "s_min", "height", "follow"):
             _check_positive(name, getattr(self, name))
-        if not (math.isfinite(self.rise_credit) and self.rise_credit >= 0):
+        credit = self.rise_credit
+        if not (_is_real(credit) and math.isfinite(credit) and credit >= 0):
             raise ValueError(f"rise_credit must be finite and >= 0, got {self.rise_credit!r}")
         if not self.s_min < 1:
             raise ValueError(f"s_min must lie in (0, 1), got {self.s_min!r}")

@@ -111,6 +111,8 @@ def test_rise_cost_orders_failures_and_spares_successes():
         bf.BoxFlipConfig(rise_credit=-1.0)
     with pytest.raises(ValueError, match="rise_credit"):
         bf.BoxFlipConfig(rise_credit=float("nan"))
+    with pytest.raises(ValueError, match="rise_credit"):
+        bf.BoxFlipConfig(rise_credit="high")
 
 
 def _eq46(cases):
