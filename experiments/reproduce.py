@@ -5,6 +5,8 @@
 Each experiment runs in its own subprocess, so one crash (or one JAX/MuJoCo state leak) does not
 take the others down; its stdout and stderr go to ``DIR/<name>/log.txt``. This module only
 orchestrates and never imports JAX. The exit code is 0 when every selected experiment succeeded.
+Experiments run in name order, except that one loading another's saved skill runs after it
+(``RUN_AFTER``: failure_detection after pi2_box_flip).
 """
 
 from __future__ import annotations
@@ -27,12 +29,33 @@ NOT_EXPERIMENTS = {"__init__", "reproduce"}
 TIMING = "timing.json"  # written by experiments._common (compile and run time)
 LOG_TAIL_LINES = 30
 LIST_HEAD = 6  # list metrics longer than this are shown as their first items and a count
+# Experiments that load a skill another one saves under DIR/skills run after it (else they
+# learn it again with the same function and seed: the same skill, a minute later).
+RUN_AFTER = {"failure_detection": ("pi2_box_flip",)}
 
 
 def discover(package_dir: Path = PACKAGE_DIR) -> list[str]:
     """Names of the experiment modules in ``package_dir``, sorted (no ``_*``, no ``reproduce``)."""
     names = (p.stem for p in Path(package_dir).glob("*.py"))
     return sorted(n for n in names if not n.startswith("_") and n not in NOT_EXPERIMENTS)
+
+
+def run_order(names: list[str], after: dict = RUN_AFTER) -> list[str]:
+    """``names`` in their order, except that each name listed in ``after`` moves behind the
+    experiments it needs (those among ``names``)."""
+    order: list[str] = []
+
+    def place(name: str) -> None:
+        if name in order:
+            return
+        for need in after.get(name, ()):
+            if need in names:
+                place(need)
+        order.append(name)
+
+    for name in names:
+        place(name)
+    return order
 
 
 def run_one(name: str, package_dir: Path, out: Path, quick: bool) -> dict:
@@ -193,6 +216,7 @@ def main(argv=None, package_dir: Path = PACKAGE_DIR) -> int:
     if unknown:
         parser.error(f"unknown experiment(s) {unknown}; available: {available}")
     names = [n for n in available if (not args.only or n in args.only) and n not in args.skip]
+    names = run_order(names)
 
     # Absolute, because the children run with the repository root as their working directory.
     out = Path(args.out).resolve()

@@ -85,6 +85,15 @@ def test_discover_real_package_excludes_helpers():
     assert not {"_common", "reproduce", "__init__"} & set(names)
 
 
+def test_run_order_puts_skill_producers_first():
+    after = {"c": ("a",), "a": ("b",)}
+    assert reproduce.run_order(["a", "b", "c", "d"], after) == ["b", "a", "c", "d"]
+    assert reproduce.run_order(["c", "d"], after) == ["c", "d"]  # needs not selected: as given
+    real = reproduce.run_order(reproduce.discover())
+    assert sorted(real) == reproduce.discover()
+    assert real.index("pi2_box_flip") < real.index("failure_detection")
+
+
 def test_discover_fake_package(package):
     assert reproduce.discover(package) == ["bad", "good"]
 
