@@ -46,7 +46,20 @@ limits, so the cue can only reach launch speed over a longer run-up. Measured on
                    the noiseless policy first crosses the line after update 23
     0.3 strength   no rollout of any update reaches the line; nothing is learned
 
-Quick mode (2-core CPU, 16 rollouts x 12 updates, 4 ms physics / 8 ms control) keeps the full
+Quick mode (2-core CPU) is full mode with K = 64 instead of 2,048: half strength, 4 ms control
+= physics steps, 40 updates, the same noise and decay (about 10-11 min on the 2-core VM, 16 s
+per update). Measured on that VM:
+
+    seed 0   the noiseless stroke first crosses the line after update 25; after 40 updates
+             cost 4500 -> 72, ball 0.83 m/s, BACK-SWING: the tip retracts 7.5 cm, target
+             error 1.09 cm (within the ball's radius; 1.3 cm after 30 updates); 554 s
+    seed 1   first crosses after update 30; after 40 updates cost 4500 -> 88, BACK-SWING
+             7.0 cm, but the ball crosses 5.0 cm beside the target
+
+so K = 64 discovers the back-swing as the H100 run does (seed 0 lands close to its numbers),
+while aiming to 1 cm needs more rollouts than the CPU budget holds.
+
+The earlier quick mode (16 rollouts x 12 updates, 4 ms physics / 8 ms control) kept the full
 strength: at half strength (measured, seed 0) 10 of the 192 noisy rollouts reached the line, the
 noiseless stroke never did and its cost stayed at 4500. At full strength it shows the jab: the
 noiseless cost falls from 4500 to about 60-230 and the learned stroke crosses the line a few cm
@@ -93,7 +106,7 @@ class Settings:
     ``task`` is the library's ``PoolConfig``: full mode ``pool.default_config()`` (2.4 s of 4 ms
     control = physics steps, half the arm's torque limits: the full-strength arm reaches launch
     speed within the 2 cm between tip and ball, so nothing asks for a back-swing), quick mode
-    ``pool.quick_config()`` (2.2 s of 8 ms, full strength).
+    the same task with K = 64.
     """
 
     n_rollouts: int = 2048
@@ -105,7 +118,9 @@ class Settings:
     fast_compile: bool = False
 
 
-QUICK = Settings(n_rollouts=16, n_updates=12, task=pool.quick_config(), fast_compile=True)
+# Quick mode: full mode's task, noise and updates; only K is smaller (the module docstring says
+# why K = 16 and the 8 ms control of pool.quick_config() find no back-swing).
+QUICK = Settings(n_rollouts=64, fast_compile=True)
 
 
 def scalar(x):
