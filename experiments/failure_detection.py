@@ -21,21 +21,23 @@ successes), ``mean_detection_time_s`` (seconds from the start, over detected fai
 ``n_train``, ``n_test``, ``n_signals``, ``n_failures_test`` (the contract), plus the lead time of
 the detection before the box fell back (for failures whose box rose by more than 0.3 rad and fell
 back: time of its highest roll minus detection time), ``by_failure_type`` (test failures and
-detections per ``box_flip.FAILURE_TYPES`` entry: slid, fell back, chopstick slip, overshot) and
-the sweep. The failure types come from ground truth the detector never sees: the box roll and
-MuJoCo contact sensors between each chopstick and the box (``BoxWorld.tip_contact``); a
+detections per ``box_flip.FAILURE_TYPES`` entry: slid, fell back, chopstick slip, overshot,
+dropped) and the sweep. The failure types come from ground truth the detector never sees, the
+box roll and MuJoCo contact sensors between each chopstick and the box
+(``BoxWorld.tip_contact``), and from the pads (a chopstick dropped from its gripper); a
 chopstick slip (the thesis's failure) is a box that rose and had lost both chopsticks at its
 highest roll.
 
 Measured (quick, seed 0, 2-core CPU, 25 s): 400 recorded trials of the learned flip in the wide
 range (64 % successes), 200 test trials with 78 failures; thesis parameters: recall 0.910
 (71 / 78), no false positive (0 / 122), mean detection 2.27 s after the start (thesis: 11 / 11,
-none, 2.4 s). Per type: slid 68 / 68, chopstick slip 1 / 1, fell back 2 / 9. The missed
-fall-backs are near-balance flips: the box peaks at 1.13-1.18 rad (the balance point is
-1.17) at the end of the push (3.07 s) with a chopstick still touching it, then falls away from
-the tips; during the push at most 1-5 signals leave the band (the successes reach 17 at single
-steps), and after the peak none does, so no robot signal of this set tells them from a success.
-The sweep reaches recall 1.0 only at a false-positive rate of 9 % or more (c = 1e-2).
+none, 2.4 s). Per type: slid 68 / 68, chopstick slip 1 / 1, fell back 2 / 9 (no chopstick
+dropped, none overshot). The missed fall-backs are near-balance flips: the box peaks at
+1.13-1.18 rad (the balance point is 1.17) at the end of the push (3.07 s) with a chopstick
+still touching it, then falls away from the tips; during the push at most 1-5 signals leave the
+band (the successes reach 17 at single steps), and after the peak none does, so no robot signal
+of this set tells them from a success. The sweep reaches recall 1.0 only at a false-positive
+rate of 9 % or more (c = 1e-2).
 """
 
 from __future__ import annotations
@@ -101,8 +103,8 @@ def record(task, run, params, key, n_trials, chunk):
     gamma = res.trace.world.gamma[keep]
     phi_t = np.asarray(box_flip.terminal_cost(jnp.asarray(gamma)))
     n_div = int((~keep).sum())
-    world = tasks.Trace(None, res.trace.world, None, None, None)  # all it reads
-    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, world))
+    seen = tasks.Trace(None, res.trace.world, res.trace.sensors, None, None)  # all it reads
+    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, seen))
     return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep], kinds[keep]
 
 

@@ -137,9 +137,10 @@ N_DIMS = 12
 # Box pose noise of the task (module docstring: the scene default is too large).
 TASK_NOISE = env.ResetNoise(object_pos=0.002, object_yaw=0.02)
 # Failure types of one flip (``failure_type``), for the detector's recall per type (Sec. 5.2.1).
-FAILURE_TYPES = ("success", "slid", "fell_back", "chopstick_slip", "overshot")
+FAILURE_TYPES = ("success", "slid", "fell_back", "chopstick_slip", "overshot", "dropped")
 ROSE = 0.3  # rad: a box that never rolled this far slid (or stood) instead of tipping
 BALANCE = float(np.deg2rad(67.0))  # rad: past it the box falls onto its far face by itself
+GRIP_PRESSURE = 1.0  # N: both pads of a gripper reading less have lost its chopstick (~10 N held)
 THESIS_LIKE = None  # ``BoxFlipConfig.randomization`` of the thesis-like environments (docstring)
 # Bin edges of the wide range's factors for ``success_by_bin`` (friction x0.7-1.3, mass x0.8-1.2).
 FRICTION_BINS = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
@@ -552,11 +553,12 @@ class BoxFlipOutcome(NamedTuple):
 
 
 def failure_type(model: BoxFlipModel, trace: Trace) -> jax.Array:
-    """[] int32 index into ``FAILURE_TYPES`` of one rollout (vmap for [B]), from the box roll
-    and the chopstick-box contacts (``BoxWorld.tip_contact``; ``model`` is unused, kept for the
-    signature of the other per-rollout functions):
+    """[] int32 index into ``FAILURE_TYPES`` of one rollout (vmap for [B]), from the box roll,
+    the chopstick-box contacts (``BoxWorld.tip_contact``) and the pad pressures:
 
     * ``success``: upright at the end without overshoot (``success``);
+    * ``dropped``: at some step both pads of a gripper read less than ``GRIP_PRESSURE``: the
+      chopstick fell out of the grip (decides over the types below);
     * ``overshot``: rolled more than ``OVERSHOOT_TOL`` past upright;
     * ``slid``: never rolled ``ROSE`` (the box slid or stood);
     * ``chopstick_slip``: it rose at least ``ROSE`` and, at its highest roll, neither chopstick
@@ -565,7 +567,6 @@ def failure_type(model: BoxFlipModel, trace: Trace) -> jax.Array:
     * ``fell_back``: it rose, a chopstick still touched it at its highest roll, and it fell back
       short of the balance point (the push ended too early or too low).
     """
-    del model
     gamma = trace.world.gamma
     peak = jnp.argmax(gamma)
     g_max = gamma[peak]
@@ -573,6 +574,9 @@ def failure_type(model: BoxFlipModel, trace: Trace) -> jax.Array:
     kind = jnp.where(slipped, 3, 2)
     kind = jnp.where(g_max < ROSE, 1, kind)
     kind = jnp.where(g_max - 0.5 * jnp.pi >= OVERSHOOT_TOL, 4, kind)
+    grip = pads(model, trace.sensors).reshape(*trace.sensors.shape[:-1], 2, 2)  # [T, gripper, pad]
+    dropped = jnp.any(jnp.all(grip < GRIP_PRESSURE, axis=-1))
+    kind = jnp.where(dropped, 5, kind)
     return jnp.where(success(gamma), 0, kind).astype(jnp.int32)
 
 

@@ -382,17 +382,22 @@ def test_tip_contact_while_the_box_rises():
         assert touch[1:][rising].max(-1).mean() > 0.9
 
 
-def test_failure_types_from_roll_and_tip_contact(task):
-    """``failure_type`` on hand-made histories: one of each type, decided by the roll and by
-    whether a chopstick still touched the box at its highest roll."""
+def test_failure_types_from_roll_tip_contact_and_grip(task):
+    """``failure_type`` on hand-made histories: one of each type, decided by the roll, by
+    whether a chopstick still touched the box at its highest roll and by the pad pressures."""
     t = np.linspace(0.0, 1.0, 101)
+    lo, hi = task.model.pads
 
-    def trace(gamma, touching):
+    def trace(gamma, touching, held=None):
         contact = np.zeros((t.size, 2), np.float32)
         contact[:, 1] = np.asarray(touching, np.float32)  # chopstick 2 alone is enough
         z3 = jnp.zeros((t.size, 3))
         world = bf.BoxWorld(jnp.asarray(gamma, jnp.float32), z3, z3, jnp.asarray(contact))
-        return tasks.Trace(None, world, None, None, jnp.asarray(False))
+        sensors = np.zeros((t.size, len(task.model.robot_names)), np.float32)
+        sensors[:, lo:hi] = 10.0  # both grippers pinch their chopstick
+        if held is not None:  # gripper 1's pads (a, b) from the step where it is not held
+            sensors[~held, lo : lo + 2] = [0.0, 0.5]
+        return tasks.Trace(None, world, jnp.asarray(sensors), None, jnp.asarray(False))
 
     up = np.minimum(t / 0.8, 1.0) * np.pi / 2  # rises to upright and stays
     rise_fall = np.where(t < 0.5, t / 0.5 * 1.0, np.maximum(1.0 - (t - 0.5) / 0.2, 0.0))
@@ -412,3 +417,14 @@ def test_failure_types_from_roll_and_tip_contact(task):
     for name, (gamma, pressed) in cases.items():
         want = bf.FAILURE_TYPES.index(name.replace("_late_release", ""))
         assert int(kind(task.model, trace(gamma, pressed))) == want, name
+    # A chopstick falls out of gripper 1 at 0.3 s: dropped, whatever the roll did; one pad
+    # alone losing pressure is not a drop; a success stays a success.
+    gone = t < 0.3
+    assert bf.FAILURE_TYPES[int(kind(task.model, trace(rise_fall, lost, gone)))] == "dropped"
+    assert bf.FAILURE_TYPES[int(kind(task.model, trace(0.2 * t, touching, gone)))] == "dropped"
+    one = trace(rise_fall, touching)
+    sensors = np.asarray(one.sensors).copy()
+    sensors[50:, lo] = 0.0
+    one = one._replace(sensors=jnp.asarray(sensors))
+    assert bf.FAILURE_TYPES[int(kind(task.model, one))] == "fell_back"
+    assert int(kind(task.model, trace(up, touching, gone))) == 0
