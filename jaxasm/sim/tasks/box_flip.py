@@ -997,12 +997,17 @@ def tile(params: dmp.DMPParams, n: int) -> dmp.DMPParams:
     )
 
 
+def _chunks(key: jax.Array, n: int, chunk: int):
+    """(batch size, key) of each chunk of ``n`` environments: chunk ``i`` holds up to ``chunk``
+    of them, drawn from ``fold_in(key, i)`` (``evaluate`` and ``evaluation_factors`` alike)."""
+    for i, start in enumerate(range(0, n, chunk)):
+        yield min(chunk, n - start), jax.random.fold_in(key, i)
+
+
 def evaluate(run: Callable, params: dmp.DMPParams, key: jax.Array, n: int, chunk: int) -> Batch:
     """The noiseless ``params`` in ``n`` randomised environments, ``chunk`` at a time (chunk
     ``i`` draws its environments from ``fold_in(key, i)``); the concatenated ``tasks.Batch``."""
-    out = []
-    for i, start in enumerate(range(0, n, chunk)):
-        out.append(run(tile(params, min(chunk, n - start)), jax.random.fold_in(key, i)))
+    out = [run(tile(params, b), k) for b, k in _chunks(key, n, chunk)]
     return jax.tree.map(lambda *a: np.concatenate(a), *out)
 
 
@@ -1010,9 +1015,7 @@ def evaluation_factors(task: Task, key: jax.Array, n: int, chunk: int):
     """The friction and mass factors [n] (of the box's first geom and body) of the environments
     ``evaluate(run, params, key, n, chunk)`` draws (``draw_randomization`` per chunk)."""
     fric, mass = [], []
-    for i, start in enumerate(range(0, n, chunk)):
-        k = jax.random.fold_in(key, i)
-        b = min(chunk, n - start)
+    for b, k in _chunks(key, n, chunk):
         _, f, m = draw_randomization(task.config, task.model, task.mj_model, k, b)
         fric.append(f[:, 0])
         mass.append(m[:, 0])
