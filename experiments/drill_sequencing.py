@@ -1,33 +1,53 @@
 """Reach for a misplaced drill and switch it on by sequencing ASMs online (thesis Sec. 5.4.4-5.4.5).
 
-The task is ``jaxasm.sim.tasks.drill`` (its docstring records the scene, the 6 skills, the 5 drill
-locations, the feedback of Eq. 5.4-5.5, the selectors of Sec. 5.4.4 and every modelling choice).
+The task is ``jaxasm.sim.tasks.drill`` (its docstring records the scene, the 7 skills, the 5 drill
+locations, the feedback of Eq. 5.4-5.5 with its wrist and knuckle rows, the selectors of Sec. 5.4.4
+and every modelling choice).
 This script runs the thesis's procedure on it, 40 trials per batched MJX program:
 
 1. Fig. 5.12 step 1: the scripted skills at the exact locations without feedback (zeta = 0);
    their signals become the sensor DMPs. The other rows of that batch run the same plans open
    loop under varied placements.
 2. Step 2-3: the skills under varied placements (+-5 mm along the approach, +-4 mm laterally,
-   yaw +-0.05 rad, friction and drill mass randomised) with the sensor feedback; the successful
-   executions give mean and std and the re-fitted sensor DMPs, and the initial signatures.
+   yaw +-0.05 rad, friction and drill mass randomised) with the sensor feedback, ``ACQ_BATCHES``
+   = 2 runs (16 executions per location; with one run, 8, the left re-grasp's statistics came
+   from 6 successes); the successful executions give mean and std and the re-fitted sensor DMPs,
+   and the initial signatures.
 3. Evaluation: the same placements (static around the 5 locations, plus trials where the drill
    starts at the nominal place and is moved by hand to L1, L2 or L3 0.6 s into the reach) once
    with the default sequence (reach -> close -> press) and once with online sequencing by the
-   likelihood of Eq. (5.11); full runs three such batches plus one where nearest neighbour acts.
+   likelihood of Eq. (5.11); quick runs two such batches (40 trials per mode: 6 static per
+   location and 10 moved), full runs four plus one where nearest neighbour acts.
 
 Metrics (``metrics.json``; contract keys first): ``success_rate_sequencing`` (likelihood),
 ``success_rate_default``, ``n_trials`` (trials per mode), ``success_rate_distance`` (full runs),
-per-mode and per-location rates and the mean summed task cost (``modes``; ``drill.cost``),
-``selection_accuracy_likelihood`` / ``_distance``: the candidate each criterion picked at the
+``per_location_sequencing`` / ``per_location_default`` (static trials per location and the moved
+ones; ``per_location_n`` trials each), per-mode and per-location rates and the mean summed task cost
+(``modes``; ``drill.cost``), ``selection_accuracy_likelihood`` / ``_distance``: the candidate each
+criterion picked at the
 first switch after the reach against the skill demonstrated for that location (both selectors
 run in every trial, whichever acts), the same for the moved trials,
 ``prediction_jump_at_switch_n`` (largest step of the predicted force across a switch in the
 logged sequencing trials) against ``prediction_jump_restart_n`` (the jump a restart of the next
 sensor DMP from its stored start would make), timings.
 
-Results (CPU): quick, sequencing 0.60 vs default 0.15 of 20 trials each (first-decision accuracy
-likelihood 0.90, distance 0.68; mean task cost 5.7e3 vs 1.5e4); full (measured before the task
-moved into jaxasm.sim.tasks, not rerun since), 0.675 vs 0.15.
+Results (2-core CPU, seed 0, quick): sequencing 0.80 vs default 0.15 of 40 trials each; per location
+(sequencing, 6 static trials each, 10 moved): nominal 0.83, left 0.67, right 1.0, far 1.0, near
+0.83, moved 0.6 (default: nominal 1.0, every other 0); first-decision accuracy likelihood 0.93,
+distance 0.69 (80 decisions); mean task cost 3.4e3 vs 1.5e4; acquisition success 0.93; wall 163 s
+with the compile cache warm (5 batched runs of 19-32 s on the shared CPU). Before the back-off skill
+and the knuckle rows (6 skills, 20 trials per mode): 0.60 vs 0.15, near 0 in every mode. Not
+reached: 0.9 (the issue's target). The remaining failures are the side contacts (L1, L2 and the
+drills moved there). A lateral sweep (seed 1 library, static, yaw 0, 10 offsets per side from 5.8 to
+7.5 cm): with the forced plan the drill tips in the reach where the handle overlaps fingers 1/2 (L1)
+by more than ~1 cm (offset <= 6.2 cm; finger 3, L2: <= 6.0 cm) and the re-grasp succeeds at 7 of the
+8 larger left and 7 of the 8 larger right offsets; online sequencing succeeds at 4 right offsets
+(6.0-6.6 cm) and no left one: at 6.4-6.7 cm it re-grasps a second time after the re-grasp, at
+6.9-7.1 cm (both sides) the weak side contact scores closer to close than to the re-grasp under Eq.
+(5.11) (close's signature is broad: its palm std is 0.9 N, so a missing palm contact costs little),
+beyond 7.3 cm nothing is touched and it approaches. Moving L1/L2 to 6.75/-6.6 cm (seed 1) lowered
+the rate (0.53 vs 0.75), and so did lateral compliance in the reach (1 and 2 mm/N: 0.58, 0.43). Full
+mode not rerun since these changes.
 """
 
 from __future__ import annotations
@@ -54,6 +74,7 @@ from jaxasm.sim import tasks  # noqa: E402
 from jaxasm.sim.tasks import drill  # noqa: E402
 
 BATCH = 40  # trials per batched run (one compiled program for every run)
+ACQ_BATCHES = 2  # acquisition runs (Fig. 5.12 step 2): 16 varied executions per location
 MODES = ("default", "likelihood", "distance")
 
 
@@ -100,8 +121,11 @@ def main(argv=None):
     open_loop = demo.outcome
     log(f"demonstrations: forced plans open loop succeed in {open_loop.success[5:].mean():.2f}")
     lib1 = drill.step1_library(cfg, library, demo.trace, dt)
-    placement, trials = drill.acquisition_batch(cfg, rng, BATCH, dt)  # step 2
-    acq = run(placement, trials, lib1, k_acq)
+    acq_runs = []  # step 2
+    for k in jax.random.split(k_acq, ACQ_BATCHES):
+        placement, trials = drill.acquisition_batch(cfg, rng, BATCH, dt)
+        acq_runs.append((placement, run(placement, trials, lib1, k)))
+    placement, acq = _cat(acq_runs)
     acq_out = acq.outcome
     log(f"acquisition: forced plans with feedback succeed in {acq_out.success.mean():.2f}")
     lib, _, counts = drill.acquire(
@@ -112,7 +136,7 @@ def main(argv=None):
 
     # Evaluation: the same placements with the default sequence and with online sequencing.
     half = BATCH // 2
-    eval_modes = [("default", "likelihood")] * (1 if args.quick else 3)
+    eval_modes = [("default", "likelihood")] * (2 if args.quick else 4)
     if not args.quick:
         eval_modes.append(("distance", "likelihood"))
     results = {m: [] for m in MODES}  # mode -> [(placement, batch; trace of the first run only)]
@@ -187,6 +211,9 @@ def report(args, cfg, results, lib, open_loop, acq_out, counts, timings, t_start
         success_rate_default=per_mode["default"]["success_rate"],
         n_trials=per_mode["likelihood"]["n_trials"],
         success_rate_distance=per_mode.get("distance", {}).get("success_rate"),
+        per_location_sequencing=per_mode["likelihood"]["per_location"],
+        per_location_default=per_mode["default"]["per_location"],
+        per_location_n=per_mode["likelihood"]["per_location_n"],
         modes=per_mode,
         selection_accuracy_likelihood=acc["likelihood"],
         selection_accuracy_distance=acc["distance"],

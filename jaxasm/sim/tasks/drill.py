@@ -10,11 +10,17 @@ first contact happens at different parts of the hand (Fig. 5.9 / 5.15):
     L2 right       -6.5 cm lateral: the handle against finger 3
                    (the re-grasps shift by 6.7 cm: the side contact pushes the drill out ~2 mm)
     L3 far         +5 cm along the approach: no contact at all
-    L4 near        -2 cm along the approach: the palm hits the trigger early and pushes the drill
-                   (no corrective skill: the default sequence and the feedback must cope)
+    L4 near        -2 cm along the approach: the palm hits the trigger early, bottoms it out and
+                   tilts the drill (~0.08 rad); the back-off skill retreats 2 cm and lets it settle
 
-Skills (6 ASMs; the thesis used 11: 5 reaches, 4 re-grasps, closing and triggering): reach,
-re-grasp left, re-grasp right, approach further, close fingers, press (``SKILL_NAMES``). Every
+Skills (7 ASMs; the thesis used 11: 5 reaches, 4 re-grasps, closing and triggering): reach,
+re-grasp left, re-grasp right, approach further, back off, close fingers, press
+(``SKILL_NAMES``). The four corrective skills are the thesis's "re-grasp behaviors ... for 4 of
+these object positions" (Sec. 5.4.5), one per misplaced location. The back-off (modelling choice,
+added for the near drill, Fig. 5.15's premature contact): without it the near drill failed in
+every mode (0 of 9 demonstrations, 0 of 8 acquisitions, 0 of 6 evaluation trials in a seed-1
+run: grasp and upright held, the palm pressing the tilted drill's handle, trigger < 3 mm), with
+it 9 of 9, 8 of 8 and 6 of 6 on the same seed. Every
 skill is an associative skill memory (ASM, Sec. 5.4.2): a Cartesian movement DMP of the grasp
 site, encoded in the frame of the movement's start (origin at the position where the skill takes
 over, axes of the hand frame at reset), finger targets, and a sensor DMP of the S = 13 expected
@@ -63,26 +69,39 @@ prediction (``asm.switch_sensor_dmp``), so the feedback term of Eq. (5.4)
 
     zeta = K1 J^T K2 (F - F_des),   J = I (DMP and forces in the hand frame, Sec. 5.4.5)
 
-stays continuous. zeta (force part, hand frame) is added to the movement DMP (Eq. 5.5), clipped to
-``max_offset`` / K; the compliance K1 K2 / K is 0.3 mm per newton of force error on every hand
-axis (with 5 mm/N the loop through the stiff palm-handle contact rang at +-40 N; 2 mm/N laterally
-let the hand give in on the side contacts so far that their signatures faded: first-decision
-accuracy 0.85 -> 0.65 in a quick run). The measured signals pass a first-order low-pass
-(``filter_time``): contact chatter at the 2 ms physics step would otherwise drive the feedback.
-Each control step ends in the one controller step (``jaxasm.sim.controller``): Cartesian arm
-(Eq. 5.6-5.7) and the finger torque PI of Eq. (5.10) with ``release`` (no integral while the torque
-set point is 0). The finger PI tracks the demonstrated knuckle-torque set points, raised to the
-predicted knuckle torques where those are larger: on this hand the 2.2 cm handle is held by the
-proximal links and the distal links pass behind it, so the knuckle sensors read ~0 in a good grasp
-and a prediction of ~0 as the only set point would leave the fingers limp.
+stays continuous. Eq. (5.4) runs over the 9 rows of Sec. 5.4.5 (``feedback_terms``, through
+``dmp.sensor_feedback``): the wrist force and torque in the hand frame and the three knuckle
+torques, J_sensor = I (9 x 9). The force rows (zeta / K, hand frame) are added to the movement DMP
+(Eq. 5.5), clipped to ``max_offset``; the knuckle rows adapt the finger set points q_desired (Fig.
+5.11: "the desired finger joint trajectories have been adapted based on the difference between the
+expected finger torques ... and those measured at the finger knuckles"): the finger plan is minimum
+jerk (no DMP), so the feedback's steady-state offset, ``finger_compliance`` = 2 rad per N m of
+knuckle-torque error (four times the finger PD's own compliance, 1/kp = 0.5 rad per N m), clipped to
+``max_finger_offset`` = 0.3 rad, is added to it. The knuckle rows are torques on the fingers in
+their closing direction (-knuckle reading), so a finger squeezed harder than expected opens and one
+pushed closed from outside (the handle against fingers 1/2 at L1) gives way. Seed 1, the forced L1
+plans with feedback (acquisition): 3 of 8 -> 6 of 8 succeed with the finger rows (doubling
+``finger_compliance`` to 4 changed no outcome of that run). The torque rows have K1 = 0 (the
+orientation is held, see the simplifications). The compliance K1 K2 / K of the force rows is 0.3 mm
+per newton of force error on every hand axis (with 5 mm/N the loop through the stiff palm-handle
+contact rang at +-40 N; 2 mm/N laterally let the hand give in on the side contacts so far that their
+signatures faded: first-decision accuracy 0.85 -> 0.65 in a quick run). The measured signals pass a
+first-order low-pass (``filter_time``): contact chatter at the 2 ms physics step would otherwise
+drive the feedback. Each control step ends in the one controller step (``jaxasm.sim.controller``):
+Cartesian arm (Eq. 5.6-5.7) and the finger torque PI of Eq. (5.10) with ``release`` (no integral
+while the torque set point is 0). The finger PI tracks the demonstrated knuckle-torque set points,
+raised to the predicted knuckle torques where those are larger: on this hand the 2.2 cm handle is
+held by the proximal links and the distal links pass behind it, so the knuckle sensors read ~0 in a
+good grasp and a prediction of ~0 as the only set point would leave the fingers limp.
 
 Simplifications (said here, not hidden): the hand orientation is held at the reset orientation
-(re-grasps translate), so the start frame of every movement is the hand frame at reset and
-J_sensor = I; the "near" location has no corrective skill in this library.
+(re-grasps translate), so the start frame of every movement is the hand frame at reset, J_sensor =
+I, and the torque rows of Eq. (5.4) adapt nothing.
 
-Trace: ``plan`` (``DrillPlan``: prediction, skill, switches, selector picks, zeta, desired
-position), ``world`` (``DrillWorld``: drill pose, trigger travel), ``sensors`` (``DrillSensors``:
-the filtered signals, grasp-site position, finger angles). Outcome (``DrillOutcome``): success =
+Trace: ``plan`` (``DrillPlan``: prediction, skill, switches, selector picks, zeta, finger
+offsets, desired position), ``world`` (``DrillWorld``: drill pose, trigger travel), ``sensors``
+(``DrillSensors``: the filtered signals, grasp-site position, finger angles). Outcome
+(``DrillOutcome``): success =
 trigger pressed beyond 5 mm over the last ``outcome_steps`` steps with a stable grasp (finger 3
 and finger 1 or 2 stopped by the handle below ``FREE_CLOSE`` while commanded closed, palm in
 contact), the drill upright (tilt < 0.2 rad) and no divergence; plus the first decision after the
@@ -93,7 +112,8 @@ std) -- divided by ``n_steps``, so a trial's summed cost is its mean squared sur
 ``failure_cost`` at the last step of a trial that did not succeed. The floor std makes the
 surprise large where contact forces are (tens of newtons on the palm pad against 0.1 N): in the
 quick run of the experiment the mean squared surprise of a trial was ~1.7e3 with online
-sequencing and ~6.5e3 with the default sequence, so ``failure_cost`` = 1e4 outweighs it.
+sequencing and ~6.5e3 with the default sequence (6-skill library), so ``failure_cost`` = 1e4
+outweighs it.
 
 Batched trials (the experiment's procedure): ``demonstration_batch``, ``acquisition_batch`` and
 ``evaluation_batch`` draw the ``Placement`` s and ``TrialInput`` s of Fig. 5.12 steps 1-2 and of
@@ -160,22 +180,22 @@ MODES = {
 TRIGGER_ON = 0.005  # m, the drill counts as switched on beyond this travel (drill_scene.xml)
 FREE_CLOSE = 0.7  # rad: closing on nothing, the fingers pass this angle (PD + torque PI)
 
-REACH, LEFT, RIGHT, APPROACH, CLOSE, PRESS = range(6)
-SKILL_NAMES = ("reach", "regrasp_left", "regrasp_right", "approach", "close", "press")
+REACH, LEFT, RIGHT, APPROACH, BACK, CLOSE, PRESS = range(7)
+SKILL_NAMES = ("reach", "regrasp_left", "regrasp_right", "approach", "back_off", "close", "press")
 N_SKILLS = len(SKILL_NAMES)
 LOCATION_NAMES = ("nominal", "left", "right", "far", "near")
 # The correct first decision after the reach, per location (what the re-grasp demos encode).
-FIRST_DECISION = (CLOSE, LEFT, RIGHT, APPROACH, CLOSE)
+FIRST_DECISION = (CLOSE, LEFT, RIGHT, APPROACH, BACK)
 # The plan that solves each location (forced in the acquisition runs).
 PLANS = (
     (REACH, CLOSE, PRESS),
     (REACH, LEFT, CLOSE, PRESS),
     (REACH, RIGHT, CLOSE, PRESS),
     (REACH, APPROACH, CLOSE, PRESS),
-    (REACH, CLOSE, PRESS),
+    (REACH, BACK, CLOSE, PRESS),
 )
 # Where each skill is demonstrated (Fig. 5.12 step 1).
-DEMO_LOCATION = {REACH: 0, LEFT: 1, RIGHT: 2, APPROACH: 3, CLOSE: 0, PRESS: 0}
+DEMO_LOCATION = {REACH: 0, LEFT: 1, RIGHT: 2, APPROACH: 3, BACK: 4, CLOSE: 0, PRESS: 0}
 # Std floor per signal (sensor resolution): signals that never vary (a pad that is never touched)
 # would otherwise get sigma = 1e-6 and dominate the likelihood of Eq. (5.11) with any noise.
 MIN_STD = np.array([0.2] * 3 + [0.02] * 3 + [0.01] * 3 + [0.1] * 4, np.float32)
@@ -203,12 +223,16 @@ class DrillConfig:
         retreat: back-off of a re-grasp, so the fingertips clear the handle before moving
             sideways.
         far: travel of the approach-further skill.
+        back: travel of the back-off skill (the "near" drill stands 2 cm closer).
         press: travel of the press beyond the reach: palm against the handle, trigger fully in.
-        t_reach, t_regrasp, t_approach, t_close, t_press: skill durations.
+        t_reach, t_regrasp, t_approach, t_back, t_close, t_press: skill durations.
         finger_close: proximal finger target of close and press (rad), reached at 60 % of the
             skill.
         finger_torque: knuckle torque set points of close and press (f3 opposes f1 and f2).
         compliance: K1 K2 / K per hand axis (lateral, up, approach), m/N (module docstring).
+        finger_compliance: K1 K2 / K of the knuckle rows of Eq. (5.4), rad of finger set point
+            per N m of knuckle-torque error (module docstring).
+        max_finger_offset: clip (rad) of the finger set-point offset.
         demo_dt: sampling period of the scripted demonstrations (= the control period).
         locations: drill offsets (approach, lateral) of L0..L4 in the world frame.
         placement_noise: half-widths of the uniform placement noise (approach, lateral).
@@ -233,15 +257,19 @@ class DrillConfig:
     lateral: float = 0.067
     retreat: float = 0.14
     far: float = 0.05
+    back: float = 0.02
     press: float = 0.012
     t_reach: float = 1.2
     t_regrasp: float = 1.6
     t_approach: float = 0.8
+    t_back: float = 0.8
     t_close: float = 0.8
     t_press: float = 0.8
     finger_close: float = 0.45
     finger_torque: tuple[float, float, float] = (0.1, 0.1, 0.2)
     compliance: tuple[float, float, float] = (3e-4, 3e-4, 3e-4)
+    finger_compliance: float = 2.0
+    max_finger_offset: float = 0.3
     demo_dt: float = 0.004
     locations: tuple[tuple[float, float], ...] = (
         (0.0, 0.0),
@@ -320,6 +348,8 @@ class SkillLibrary(NamedTuple):
         finger_torque: [K, 3] knuckle torque set points without sensor feedback (N m).
         gain: [K, 3] compliance K1 K2 / K of Eq. (5.4) per hand axis (m/N): offset per newton
             of force error.
+        finger_gain: [K, 3] compliance of the knuckle rows of Eq. (5.4) (rad per N m): finger
+            set-point offset per N m of knuckle-torque error.
         sensor_weights: [K, S, n_sensor_basis], sensor_start, sensor_goal: [K, S] sensor DMPs.
         sig_mean, sig_std: [K, L, S] initial sensor signatures.
         successors: [K, K] bool, successors[k, j]: j may follow k.
@@ -333,6 +363,7 @@ class SkillLibrary(NamedTuple):
     fingers: jax.Array
     finger_torque: jax.Array
     gain: jax.Array
+    finger_gain: jax.Array
     sensor_weights: jax.Array
     sensor_start: jax.Array
     sensor_goal: jax.Array
@@ -376,6 +407,8 @@ class DrillPlan(NamedTuple):
         skill: [T] int32 skill executed.
         skill_step: [T] int32 steps since the skill started.
         zeta: [T, 3] feedback term / K (m, hand frame) added to the movement DMP.
+        finger_offset: [T, 3] knuckle rows of the feedback term (rad) added to the finger
+            set points.
         desired: [T, 3] desired grasp-site position (world).
         choice_likelihood, choice_distance: [T] int32 candidate each selector picked at this
             step (-1 before the selector ran in the current skill).
@@ -386,6 +419,7 @@ class DrillPlan(NamedTuple):
     skill: jax.Array
     skill_step: jax.Array
     zeta: jax.Array
+    finger_offset: jax.Array
     desired: jax.Array
     choice_likelihood: jax.Array
     choice_distance: jax.Array
@@ -581,7 +615,40 @@ def feedback_offset(force_hand, force_des_hand, gain, max_offset):
         gain: [3] compliance K1 K2 / K (m/N); the DMP's steady state moves by this offset.
         max_offset: clip (m).
     """
-    return jnp.clip(gain * (force_hand - force_des_hand), -max_offset, max_offset)
+    zeta = dmp.sensor_feedback(force_hand, force_des_hand, gain, jnp.ones_like(gain))
+    return jnp.clip(zeta, -max_offset, max_offset)
+
+
+def hand_frame_signals(signals, rot_hand, rot_drill):
+    """[9] generalised forces on the robot of Eq. (5.4) from the [S] signals: contact force and
+    torque in the hand frame, then the knuckle torques as torques on the fingers in their
+    closing direction (-knuckle: the sensors read + when a finger squeezes, so the object
+    pushes it open)."""
+    to_hand = rot_hand.T @ rot_drill
+    return jnp.concatenate([to_hand @ signals[:3], to_hand @ signals[3:6], -signals[KNUCKLES]])
+
+
+def feedback_terms(measured, predicted, gain, finger_gain, max_offset, max_finger_offset):
+    """Eq. (5.4) over the 9 sensor rows, zeta / K = K1 J^T K2 (F - F_des), J = I (9 x 9,
+    Sec. 5.4.5: the DMPs are in the hand frame and the fingers' set points in joint space).
+
+    Args:
+        measured, predicted: [9] ``hand_frame_signals`` of the measured and predicted signals.
+        gain: [3] position compliance (m/N) of the force rows.
+        finger_gain: [3] finger compliance (rad / N m) of the knuckle rows.
+        max_offset, max_finger_offset: clips (m, rad).
+
+    Returns:
+        ``(position offset [3] m, hand frame; finger set-point offset [3] rad)``. The torque rows
+        have K1 = 0: the hand orientation is held (module docstring, simplifications).
+    """
+    zeros = jnp.zeros(3, gain.dtype)
+    k1 = jnp.diag(jnp.concatenate([gain, zeros, finger_gain]))
+    zeta = dmp.sensor_feedback(measured, predicted, k1, jnp.ones(9, gain.dtype))
+    return (
+        jnp.clip(zeta[:3], -max_offset, max_offset),
+        jnp.clip(zeta[6:9], -max_finger_offset, max_finger_offset),
+    )
 
 
 def filter_signals(config: DrillConfig, dt, filtered, raw, step_index):
@@ -605,17 +672,26 @@ def move_drill(spec: SceneSpec, data: mjx.Data, trial: TrialInput, step_index) -
     return data.replace(qpos=qpos, qvel=qvel)
 
 
-def finger_reference(config, library, trial, skill, t, finger_start, predicted, dt):
-    """``FingerReference`` of Eq. (5.10) at step ``t`` of ``skill``.
-
-    Positions: minimum jerk from the onset's targets ``finger_start`` [3] to the skill's, reached
-    at 60 % of the skill. Knuckle-torque set points: the demonstrated ones, raised to the
-    predicted knuckle torques with feedback (module docstring); none while the fingers are meant
-    to be open.
-    """
+def finger_plan(library, skill, t, finger_start, dt):
+    """[3] planned proximal finger angles at step ``t`` of ``skill``: minimum jerk from the
+    onset's plan ``finger_start`` to the skill's targets, reached at 60 % of the skill."""
     dtype = finger_start.dtype
     progress = t.astype(dtype) * dt / library.tau[skill]
-    target = finger_start + (library.fingers[skill] - finger_start) * min_jerk(progress / 0.6)
+    return finger_start + (library.fingers[skill] - finger_start) * min_jerk(progress / 0.6)
+
+
+def finger_reference(config, library, trial, skill, t, finger_start, predicted, dt, offset=None):
+    """``FingerReference`` of Eq. (5.10) at step ``t`` of ``skill``.
+
+    Positions: ``finger_plan`` plus the knuckle rows ``offset`` [3] of the feedback (Eq. 5.4,
+    ``feedback_terms``; default none), kept within the joint range (>= 0). Knuckle-torque set
+    points: the demonstrated ones, raised to the predicted knuckle torques with feedback (module
+    docstring); none while the fingers are meant to be open.
+    """
+    dtype = finger_start.dtype
+    target = finger_plan(library, skill, t, finger_start, dt)
+    if offset is not None:
+        target = jnp.maximum(target + offset, 0.0)
     torque = jnp.maximum(
         library.finger_torque[skill], trial.feedback * jnp.maximum(predicted[KNUCKLES], 0.0)
     )
@@ -771,18 +847,27 @@ def control_step(
     signals = filter_signals(config, dt, c.filtered, signals_of(sens), step_index)
     window = push_window(c.window, signals)
     predicted = c.sense.pos
-    # Feedback of Eq. (5.4): the predicted force (drill frame) rotated into the hand frame.
+    # Feedback of Eq. (5.4), J = I (9 x 9): the wrist rows (drill frame rotated into the hand
+    # frame) adapt the movement DMP, the knuckle rows the finger set points (Sec. 5.4.5).
     rot_hand, rot_drill = data.site_xmat[spec.grasp_site], quat_to_mat(drill_quat)
-    f_des_hand = rot_hand.T @ (rot_drill @ predicted[:3])
-    f_hand = rot_hand.T @ (rot_drill @ signals[:3])
-    offset = trial.feedback * feedback_offset(f_hand, f_des_hand, lib.gain[k], config.max_offset)
+    offset, finger_offset = feedback_terms(
+        hand_frame_signals(signals, rot_hand, rot_drill),
+        hand_frame_signals(predicted, rot_hand, rot_drill),
+        lib.gain[k],
+        lib.finger_gain[k],
+        config.max_offset,
+        config.max_finger_offset,
+    )
+    offset, finger_offset = trial.feedback * offset, trial.feedback * finger_offset
     zeta = mcfg.K * offset  # in the units of K (g - x), added to tau * vdot (Eq. 5.5)
     move_new = dmp.step(mcfg, _movement_params(lib, k), c.move, dt, coupling=lambda p, v, s: zeta)
     sense_new = sensor_step(scfg, _sensor_params(lib, k, c.sense_start), c.sense, dt)
 
     x_des = c.origin + frame.rot @ c.move.pos
     xd_des = frame.rot @ (c.move.vel / c.move.tau)
-    fingers = finger_reference(config, lib, trial, k, c.t, c.finger_start, predicted, dt)
+    fingers = finger_reference(
+        config, lib, trial, k, c.t, c.finger_start, predicted, dt, finger_offset
+    )
     command = Command(
         arm=control.ArmReference(x_des, xd_des, frame.quat, jnp.zeros(3, x_des.dtype)),
         q_post=frame.q_post,
@@ -813,7 +898,9 @@ def control_step(
         move=_select(switch, move_sw, move_new),
         sense=_select(switch, sense_sw, sense_new),
         sense_start=jnp.where(switch, sense_start_sw, c.sense_start),
-        finger_start=jnp.where(switch, fingers.q, c.finger_start),
+        finger_start=jnp.where(
+            switch, finger_plan(lib, k, c.t, c.finger_start, dt), c.finger_start
+        ),
         sel_l=_select(switch, init_selector(), sel_l),
         sel_d=_select(switch, init_selector(), sel_d),
         window=window,
@@ -825,6 +912,7 @@ def control_step(
         skill=k,
         skill_step=c.t,
         zeta=offset,
+        finger_offset=finger_offset,
         desired=x_des,
         choice_likelihood=jnp.where(active, sel_l.candidate, -1),
         choice_distance=jnp.where(active, sel_d.candidate, -1),
@@ -933,7 +1021,7 @@ def cost(config: DrillConfig, model, trace: Trace):
 def demo_paths(config: DrillConfig) -> tuple[np.ndarray, ...]:
     """Scripted demonstrations [n, 3] of the K skills in the start frame (hand axes: lateral,
     up, approach), sampled every ``demo_dt``: minimum-jerk reach, re-grasps (retreat, sideways,
-    re-approach), approach further, close (no movement) and press."""
+    re-approach), approach further, back off, close (no movement) and press."""
     c = config
 
     def grid(t):
@@ -950,19 +1038,21 @@ def demo_paths(config: DrillConfig) -> tuple[np.ndarray, ...]:
 
     u = grid(c.t_approach)
     approach = np.stack([0 * u, 0 * u, c.far * min_jerk(u)], 1)
+    u = grid(c.t_back)
+    back = np.stack([0 * u, 0 * u, -c.back * min_jerk(u)], 1)
     close = np.zeros((len(grid(c.t_close)), 3))
     u = grid(c.t_press)
     press = np.stack([0 * u, 0 * u, c.press * min_jerk(u)], 1)
-    return reach, regrasp(1.0), regrasp(-1.0), approach, close, press
+    return reach, regrasp(1.0), regrasp(-1.0), approach, back, close, press
 
 
 def skill_graph() -> tuple[np.ndarray, np.ndarray]:
     """successors [K, K] bool and default successor [K] int32 (-1: terminal)."""
     succ = np.zeros((N_SKILLS, N_SKILLS), bool)
-    for k in (REACH, LEFT, RIGHT, APPROACH):
-        succ[k, [LEFT, RIGHT, APPROACH, CLOSE]] = True
+    for k in (REACH, LEFT, RIGHT, APPROACH, BACK):
+        succ[k, [LEFT, RIGHT, APPROACH, BACK, CLOSE]] = True
     succ[CLOSE, PRESS] = True
-    default = np.array([CLOSE, CLOSE, CLOSE, CLOSE, PRESS, -1], np.int32)
+    default = np.array([CLOSE, CLOSE, CLOSE, CLOSE, CLOSE, PRESS, -1], np.int32)
     return succ, default
 
 
@@ -993,6 +1083,7 @@ def build_library(config: DrillConfig, dt: float) -> SkillLibrary:
         fingers=jnp.asarray(fingers),
         finger_torque=jnp.asarray(ftorque),
         gain=jnp.asarray(np.tile(config.compliance, (N_SKILLS, 1)), jnp.float32),
+        finger_gain=jnp.full((N_SKILLS, 3), config.finger_compliance, jnp.float32),
         sensor_weights=jnp.zeros((N_SKILLS, s, config.n_sensor_basis), jnp.float32),
         sensor_start=jnp.zeros((N_SKILLS, s), jnp.float32),
         sensor_goal=jnp.zeros((N_SKILLS, s), jnp.float32),

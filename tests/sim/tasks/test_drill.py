@@ -233,13 +233,60 @@ def test_feedback_term_is_continuous_at_a_switch(config, library):
         assert np.abs(np.asarray(old.pos - sense.pos)).max() < 0.05 * jump_naive
 
 
+def test_feedback_adapts_position_and_fingers_eq_5_4():
+    """Eq. (5.4) over the 9 rows, J = I: the force rows give the position offset, the knuckle
+    rows the finger set-point offset (a finger squeezed harder than expected opens, one pushed
+    closed from outside gives way further), the torque rows none (orientation held); clipped."""
+    rot_hand = jnp.asarray([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    rot_drill = jnp.eye(3)
+    signals = np.zeros(S, np.float32)
+    signals[:3] = [1.0, 2.0, 3.0]  # world/drill frame
+    signals[3:6] = [0.5, 0.0, 0.0]
+    signals[6:9] = [0.10, -0.05, 0.0]  # f1 squeezes, f2 is pushed closed from outside
+    predicted = np.zeros(S, np.float32)
+    measured9 = drill.hand_frame_signals(jnp.asarray(signals), rot_hand, rot_drill)
+    np.testing.assert_allclose(measured9[:3], [2.0, 3.0, 1.0])  # R_hand^T R_drill f
+    np.testing.assert_allclose(measured9[6:], [-0.10, 0.05, 0.0])  # torques on the fingers
+    predicted9 = drill.hand_frame_signals(jnp.asarray(predicted), rot_hand, rot_drill)
+    gain, fgain = jnp.asarray([1e-3, 2e-3, 2e-3]), jnp.asarray([2.0, 2.0, 2.0])
+    pos, fing = drill.feedback_terms(measured9, predicted9, gain, fgain, 0.0025, 0.15)
+    np.testing.assert_allclose(pos, [2e-3, 0.0025, 2e-3], atol=1e-7)  # y clipped
+    np.testing.assert_allclose(fing, [-0.15, 0.1, 0.0], atol=1e-6)  # f1 opens (clipped)
+    np.testing.assert_allclose(
+        pos, drill.feedback_offset(measured9[:3], predicted9[:3], gain, 0.0025), atol=1e-7
+    )
+    # The finger reference adds the offset to the plan, within the joint range.
+    cfg = drill.DrillConfig()
+    lib = drill.build_library(cfg, DT)
+    trial0 = jax.tree.map(lambda x: x[0], trial(cfg, drill.MODE_FORCED))
+    t = jnp.asarray(1000, jnp.int32)  # the plan has reached the skill's targets
+    args = (cfg, lib, trial0, jnp.asarray(drill.CLOSE), t, jnp.zeros(3), jnp.zeros(S), DT)
+    ref = drill.finger_reference(*args, offset=fing)
+    np.testing.assert_allclose(ref.q, cfg.finger_close + np.asarray([-0.15, 0.1, 0.0]), atol=1e-6)
+    ref = drill.finger_reference(*args[:3], jnp.asarray(drill.REACH), *args[4:], offset=fing)
+    np.testing.assert_allclose(ref.q, [0.0, 0.1, 0.0], atol=1e-6)  # open: no negative angles
+
+
+def test_back_off_is_the_correction_of_the_near_drill():
+    """The near drill's plan and first decision are the back-off, demonstrated there; every
+    reach-like skill may be followed by it, and it is followed by close by default."""
+    assert drill.PLANS[4] == (drill.REACH, drill.BACK, drill.CLOSE, drill.PRESS)
+    assert drill.FIRST_DECISION[4] == drill.BACK and drill.DEMO_LOCATION[drill.BACK] == 4
+    succ, default = drill.skill_graph()
+    for k in (drill.REACH, drill.LEFT, drill.RIGHT, drill.APPROACH, drill.BACK):
+        assert succ[k, drill.BACK] and default[k] == drill.CLOSE
+    back = drill.demo_paths(drill.DrillConfig())[drill.BACK]
+    np.testing.assert_allclose(back[-1], [0.0, 0.0, -0.02], atol=1e-12)
+
+
 def _fake_trace(b=4, t=60):
     """A NumPy ``Trace`` [b, t, ...] with every field the drill's outcome and cost read."""
     z = np.zeros
     plan = drill.DrillPlan(
         predicted=z((b, t, S)), skill=z((b, t), int), skill_step=z((b, t), int),
-        zeta=z((b, t, 3)), desired=z((b, t, 3)), choice_likelihood=-np.ones((b, t), int),
-        choice_distance=-np.ones((b, t), int), switched=z((b, t), bool),
+        zeta=z((b, t, 3)), finger_offset=z((b, t, 3)), desired=z((b, t, 3)),
+        choice_likelihood=-np.ones((b, t), int), choice_distance=-np.ones((b, t), int),
+        switched=z((b, t), bool),
     )  # fmt: skip
     world = drill.DrillWorld(
         drill_pos=z((b, t, 3)), drill_quat=np.tile([1.0, 0, 0, 0], (b, t, 1)), trigger=z((b, t))
