@@ -1,32 +1,57 @@
 """Unscrewing a cap that may or may not come off, sequenced by a manipulation graph (Sec. 5.5.3).
 
 The task is ``jaxasm.sim.tasks.cap`` (registered as ``"cap"``: the scene, the seven skills, the
-graph grasp -> twist -> lift -> remove with the recovery regrasp -> twist_again -> lift_again,
-the controller, the 42 features and the per-step graph decision, all in its docstring). This
-script trains the ASMs' statistics and tests the graph, every trial one vmapped MJX program.
+graph grasp -> twist -> lift -> {remove | regrasp -> twist_again -> lift_again -> remove}, the
+Eq. (5.11) choice between lift's two nominal successors at every step, the force control of
+wrist and fingers during the twists, the perturbation of the bottle, the 42 features and the
+per-step graph decision, all in its docstring). This script trains the ASMs' statistics and
+tests the graph, every trial one vmapped MJX program.
 
-Protocol: training in two rounds of the same compiled program. Round 1: a teacher instead of the
-detector says whether each lift test failed (from the simulator's cap height, at the lift's end);
-the statistics of each ASM are fit on its successful executions (``cap.fit_statistics``, std
-floored at the sensors' resolution). Round 2 (new trials): the lift test runs with its detector,
-so the recovery is taught from the states in which the detector actually hands over (early in
-the lift), the teacher watching the other skills; the statistics are refit on both rounds
+Protocol: training in two rounds of the same compiled program. Round 1: position control only
+(no expected sensor values exist yet); a teacher instead of the detector says whether each lift
+test failed (from the simulator's cap height, at the lift's end) and, at the first lift test,
+names the successor (regrasp when the cap was held, remove when free); the statistics of each
+ASM are fit on its successful executions (``cap.fit_statistics``, std floored at the sensors'
+resolution). Round 2 (new trials): the force loops of the twists track the round-1 expectations
+(Fig. 5.11), the first lift test's successor is the Eq. (5.11) choice and the second's failure
+the detector's, the teacher watching the other skills; the statistics are refit on both rounds
 (Sec. 5.5.3: recovery behaviours are taught after the failure was observed). The test trials
-(other random cap angles, knob friction and cap mass) run with the detector everywhere.
+(other random cap angles, knob friction and cap mass) run with the detector and the Eq. (5.11)
+choice everywhere and force control on. The perturbation test (Fig. 5.22) runs as many new
+trials (new seeds) the same way, the bottle moved 1.5-3 cm during the first twist.
 
 Metrics (``metrics.json``): ``success_rate`` (trials whose end is correct: the cap removed when it
 was releasable within two twists, a halt with the cap on when it was stuck), ``branch_accuracy``
-(correct branch decisions at the lift tests / lift tests decided; correct = recover when the cap
-was still held by the thread at that lift, switch to remove when it was free), ``n_trials``
-(test trials), plus the confusion of branch decisions, recoveries used, halts, false alarms in
-other skills, diverged trials and the release angle.
+(correct branch decisions at the lift tests / lift tests decided; correct = regrasp or halt when
+the cap was still held by the thread at that lift, on to remove when it was free), ``n_trials``
+(test trials); ``branch_accuracy_by_decision`` (per decision type: ``successor_choice_eq5_11``
+at the first lift test, ``failure_prediction`` at the second), ``nominal_successors`` (the nodes
+with two or more), ``successor_choice_per_step_correct`` (fraction of the first lift test's
+steps whose Eq. 5.11 choice was already the right one), ``successor_choice_settled_s`` (time
+into the lift from which it stays right), ``successor_choice_score_margin_min`` (smallest NLL
+margin of the right successor at the switch); ``success_rate_perturbed`` with
+``n_trials_perturbed``, ``branch_accuracy_perturbed``, ``branch_accuracy_by_decision_perturbed``,
+``perturbation_cm``; plus the confusion of branch decisions, recoveries used, halts, false alarms
+in other skills, diverged trials and the release angle.
 
-Measured (2-core CPU, seed 0): quick mode (24 training + 24 test trials) ``success_rate`` 1.0 and
-``branch_accuracy`` 40/40; full mode (60 training trials per round, 90 test trials, 550 s)
-``success_rate`` 1.0 and 150/150 branch decisions (60 free caps sent on to remove, 90 held caps
-to the recovery or the halt), no invalid edge. Quick mode after the move into the task module:
-every count the same, cap turn per twist 69.076 -> 69.075 deg (the model's arrays are now jit
-arguments, not constants: float rounding, amplified by the contacts).
+Measured (2-core CPU, seed 0, quick mode: 24 training trials per round, 24 test and 24 perturbed
+trials; 193 s wall, 128 s CPU, on a CPU shared with two other runs; compile 32 s, each batch of 24
+about 31-39 s): ``success_rate`` 1.0 and ``branch_accuracy`` 40/40, by decision type 24/24 Eq.
+(5.11) successor choices at the first lift test (16 held caps to regrasp, 8 free ones to remove)
+and 16/16 failure predictions at the second (8 free caps on to remove, the 8 stuck ones halted);
+the per-step Eq. (5.11) choice was already right on 78 % of the first lift test's steps and stayed
+right from 0.13 s (mean; max 0.22 s) of its 0.6 s, with an NLL margin of at least 248 at the
+switch; no invalid edge, no false halt. Perturbed (bottle moved 1.5-2.9 cm, mean 2.2, during the
+first twist): ``success_rate_perturbed`` 1.0 (n = 24), 40/40 branch decisions (24/24 choices, 16/16
+failure predictions). Not shown by this test: that the force loops are what carries the
+perturbation. The same 24 perturbed trials with ``force_gain`` 0 (position control and tracking
+only; a side run, not in the metrics) also all succeeded, and their largest twist-feature
+deviations were smaller (median over trials of the largest |z|: wrist F_x 1.6 and T_y 1.7 against
+7.4 and 6.9 with force control, probably because its set points mix the position-controlled round 1
+with the force-controlled round 2); what carries it is the tracking of the bottle. Before this
+graph (one nominal successor per node, recovery edge from lift, position control, fixed bottle):
+quick mode 1.0 and 40/40, about 108 s; full mode (60 training trials per round, 90 test trials, 550
+s) 1.0 and 150/150. Full mode has not been rerun.
 """
 
 from __future__ import annotations
@@ -54,6 +79,7 @@ def main(argv=None):
     n_train, n_test = (24, 24) if args.quick else (60, 90)
     key = jax.random.PRNGKey(args.seed)
     k_train, k_test, k_a1, k_a2, k_train2, k_a3 = jax.random.split(key, 6)
+    k_pert, k_a4 = jax.random.split(jax.random.fold_in(key, 7))  # the perturbation test's
     task = tasks.load("cap")
     config, model = task.config, task.model
     dt = config.controller().dt(model.spec)
@@ -89,22 +115,33 @@ def main(argv=None):
     stats1, _ = cap.fit_statistics(config, model, [train1[0]])
     log("training round 2 (the lift test's detector, the teacher elsewhere)")
     not_lift = tuple(n for n in SKILLS if n not in cap.LIFT_TESTS)
-    train2 = execute(k_train2, k_a3, n_train, cap.CapParams(stats1, cap.teacher_flags(not_lift)))
+    params2 = cap.cap_params(stats1, cap.teacher_flags(not_lift), force_gain=1.0)
+    train2 = execute(k_train2, k_a3, n_train, params2)
     stats, counts = cap.fit_statistics(config, model, [train1[0], train2[0]])
     t_train = time.perf_counter() - t0
     for k in range(cap.N_ASM):
-        log(f"  ASM {SKILLS[k]}: {counts[k][0]} successful, {counts[k][1]} failed executions")
+        ok, bad = counts[k]
+        log(f"  ASM {cap.ASM_NAMES[k]}: {ok} successful, {bad} failed executions")
     train_trials = [cap.analyse(config, model, *run)[0] for run in (train1, train2)]
 
     log(f"test run: {n_test} trials with the online detector and the manipulation graph")
     t0 = time.perf_counter()
-    detector_only = cap.CapParams(stats, cap.teacher_flags(()))
+    detector_only = cap.cap_params(stats, cap.teacher_flags(()), force_gain=1.0)
     trace, a_test, b_test = execute(k_test, k_a2, n_test, detector_only)
     t_test = time.perf_counter() - t0
     trials, decisions, edges, invalid = cap.analyse(config, model, trace, a_test, b_test, stats)
 
+    log(f"perturbation test (Fig. 5.22): {n_test} new trials, the bottle moved during the twist")
+    t0 = time.perf_counter()
+    perturbed = detector_only._replace(perturb=jax.numpy.float32(1.0))
+    trace_p, a_p, b_p = execute(k_pert, k_a4, n_test, perturbed)
+    t_pert = time.perf_counter() - t0
+    trials_p, decisions_p, _, invalid_p = cap.analyse(config, model, trace_p, a_p, b_p, stats)
+    moved = np.linalg.norm(trace_p.world.bottle_shift[:, -1], axis=-1)
+
     correct = sum(d["correct"] for d in decisions)
     held = [d for d in decisions if d["truth"] == "held" and d["decision"] == "recover_or_halt"]
+    held_fp = [d for d in held if d["decision_type"] == cap.DECISION_TYPES["lift_again"]]
     counts_out = {}
     for d in held:
         for name in d["signals_out"] or ():
@@ -134,19 +171,70 @@ def main(argv=None):
         f"success {np.mean(success):.2f} ({per_bin}), branch accuracy {correct}/{len(decisions)}, "
         f"invalid edges {invalid}, confusion {confusion}, halts elsewhere {false_alarms}"
     )
+    success_p = [t["success"] for t in trials_p]
+    by_type_p = by_decision_type(decisions_p)
+    log(
+        f"perturbed: success {np.mean(success_p):.2f} (n = {n_test}), bottle moved "
+        f"{100 * moved.min():.1f}-{100 * moved.max():.1f} cm, branch decisions {by_type_p}"
+    )
+    choices = [d for d in decisions if d["decision_type"] == cap.DECISION_TYPES["lift"]]
+    settled = [d["settled_step"] * dt for d in choices if d["settled_step"] is not None]
+    graph = cap.build_graph()
     metrics = {
         "success_rate": float(np.mean(success)),
         "branch_accuracy": float(correct / len(decisions)) if decisions else float("nan"),
         "n_trials": n_test,
+        "branch_accuracy_by_decision": by_decision_type(decisions),
+        # nodes with two or more nominal successors (the Eq. 5.11 choice among them)
+        "nominal_successors": {
+            n: list(graph.successors(n)) for n in SKILLS if len(graph.successors(n)) > 1
+        },
+        # the Eq. (5.11) choice at every step of the branch point (the first lift test)
+        "successor_choice_per_step_correct": float(
+            np.mean([d["per_step_correct"] for d in choices])
+        )
+        if choices
+        else None,
+        "successor_choice_settled_s": {
+            f: float(g(settled)) if settled else None
+            for f, g in (("mean", np.mean), ("max", np.max))
+        },
+        "successor_choice_score_margin_min": float(min(d["score_margin"] for d in choices))
+        if choices
+        else None,
+        "success_rate_perturbed": float(np.mean(success_p)),
+        "n_trials_perturbed": n_test,
+        "branch_accuracy_perturbed": float(np.mean([d["correct"] for d in decisions_p]))
+        if decisions_p
+        else float("nan"),
+        "branch_accuracy_by_decision_perturbed": by_type_p,
+        "success_rate_per_bin_perturbed": {
+            name: float(np.mean([t["success"] for t in trials_p if t["bin"] == name]))
+            for name in config.bin_names
+        },
+        "perturbation_cm": {
+            "mean": float(100 * moved.mean()),
+            "min": float(100 * moved.min()),
+            "max": float(100 * moved.max()),
+        },
+        "perturbed_halts": {
+            t["halted_in"]: sum(u["halted_in"] == t["halted_in"] for u in trials_p)
+            for t in trials_p
+            if t["halted_in"]
+        },
+        "perturbed_invalid_edges": int(invalid_p),
+        "perturbed_diverged_trials": int(sum(t["diverged"] for t in trials_p)),
+        "perturb_run_s": t_pert,
+        "trials_perturbed": trials_p,
         "n_branch_decisions": len(decisions),
         "n_correct_branch_decisions": int(correct),
         "branch_confusion": confusion,
         "ambiguous_branch_decisions": int(sum(d["ambiguous"] for d in decisions)),
         # features out of the band at the predicted failure, over the held-cap lift tests
         "lift_test_signals_out": dict(sorted(counts_out.items(), key=lambda kv: -kv[1])),
-        # s from the lift test's onset to the predicted failure, held caps
+        # s from the second lift test's onset to the predicted failure, held caps
         "lift_test_detection_time_s": {
-            f: float(g([d["step"] * dt for d in held])) if held else None
+            f: float(g([d["step"] * dt for d in held_fp])) if held_fp else None
             for f, g in (("mean", np.mean), ("max", np.max))
         },
         "success_rate_per_bin": per_bin,
@@ -159,7 +247,7 @@ def main(argv=None):
         "n_train": 2 * n_train,
         "train_success_rate_round1": float(np.mean([t["success"] for t in train_trials[0]])),
         "train_success_rate_round2": float(np.mean([t["success"] for t in train_trials[1]])),
-        "asm_training_executions": {SKILLS[k]: counts[k] for k in range(cap.N_ASM)},
+        "asm_training_executions": {cap.ASM_NAMES[k]: counts[k] for k in range(cap.N_ASM)},
         "detector_rule_c_n_m": list(config.rule),
         "n_features": cap.N_FEATURES,
         "twist_deg": config.twist_deg,
@@ -179,6 +267,16 @@ def main(argv=None):
     figures(args, config, model, trace, trials, decisions, edges, stats)
     render_branch(args, task, trace, trials)
     write_metrics(args.dir, metrics)
+
+
+def by_decision_type(decisions):
+    """{decision type: {"accuracy", "n", "n_correct"}} of ``cap.analyse``'s decisions."""
+    out = {}
+    for kind in sorted({d["decision_type"] for d in decisions}):
+        ds = [d for d in decisions if d["decision_type"] == kind]
+        ok = sum(d["correct"] for d in ds)
+        out[kind] = {"accuracy": float(ok / len(ds)), "n": len(ds), "n_correct": int(ok)}
+    return out
 
 
 def render_branch(args, task, trace, trials):
@@ -259,10 +357,10 @@ def figures(args, config, model, trace, trials, decisions, edges, stats):
     labels = cap.feature_labels()
     show = [labels.index("F_z"), labels.index("tool_pos_z"), labels.index("knuckle_1")]
     lift = SKILLS.index("lift")
-    fig, axes = plt.subplots(1, len(show), figsize=(15, 4))
+    fig, axes = plt.subplots(1, len(show) + 1, figsize=(19, 4))
     t_axis = np.arange(int(model.tables.n_steps[lift])) * dt
     zc = float(asm.critical_value(config.rule[0]))
-    for ax, j in zip(axes, show):
+    for ax, j in zip(axes[:-1], show):
         mu = np.asarray(stats.mean[cap.ASM_OF[lift], : len(t_axis), j])
         sd = np.asarray(stats.std[cap.ASM_OF[lift], : len(t_axis), j])
         band = dict(color="gray", alpha=0.3, label="train mean +- z_c sigma")
@@ -282,6 +380,25 @@ def figures(args, config, model, trace, trials, decisions, edges, stats):
     axes[0].plot([], [], color="tab:red", label="cap held")
     axes[0].plot([], [], "kx", label="failure predicted")
     axes[0].legend(fontsize=7)
+    # 4. the Eq. (5.11) comparison of lift's two nominal successors at every step
+    ax = axes[-1]
+    for d in decisions:
+        if d["skill"] != "lift":
+            continue
+        b = d["trial"]
+        _, start, length, _ = next(
+            s for s in cap.executions(trace.plan, b) if SKILLS[s[0]] == "lift"
+        )
+        sc = trace.plan.scores[b, start : start + length]
+        gap = sc[:, cap.IF_HELD] - sc[:, cap.IF_FREE]
+        color = "tab:green" if d["truth"] == "free" else "tab:red"
+        ax.plot(t_axis[:length], gap, color=color, lw=0.7, alpha=0.8)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_yscale("symlog", linthresh=10.0)
+    ax.set(
+        title="Eq. (5.11): NLL(regrasp) - NLL(remove)\n(> 0: remove chosen)",
+        xlabel="t in lift test [s]",
+    )
     fig.suptitle("signals at the branch point (lift test), test trials")
     save_figure(fig, args.dir, "branch_signals.png")
 

@@ -1,8 +1,10 @@
 <!--
   Unscrewing a cap that may or may not come off (thesis Sec. 5.5.3-5.5.4, Figs. 5.20-5.21).
 
-  A bottle is fixed to the table in front of the arm (a static body: the thesis's other hand holds
-  it). Its cap turns on a hinge about the bottle axis ("cap_hinge") and slides along it
+  A bottle stands on the table in front of the arm, on two horizontal slides held by stiff
+  position servos ("bottle_x", "bottle_y", 20000 N/m: the thesis's other hand holds it). Still,
+  unless the perturbation test of Fig. 5.22 moves the servos' targets (jaxasm/sim/tasks/cap.py).
+  Its cap turns on a hinge about the bottle axis ("cap_hinge") and slides along it
   ("cap_slide", 12 cm of travel: off the thread, the cap is lifted off the neck along a guide
   rather than becoming a free body). What keeps the cap on is a real contact: a pin on the cap
   (sphere, radius 3 mm at 2.5 cm from the axis) sits 1 mm below a thread ridge on the neck, eight
@@ -16,9 +18,9 @@
   The hinge's lower limit (0) is the fully screwed-in cap: turning it back tightens it against
   the limit, so the pin can never reach the free side by turning the wrong way.
   The hand grips the knob, a vertical capsule of 2.5 cm radius (capsule-capsule pairs are
-  analytic in MJX). Pin and
-  ridge use their own collision bit (16) and touch nothing else; the bottle's body is visual
-  (contype = conaffinity = 0), so the only contact pairs are hand-knob, pin-ridge and the table.
+  analytic in MJX). Pin and ridge touch only each other (the explicit pairs below); the bottle's
+  body is visual (contype = conaffinity = 0), so the only contacts are hand-knob, pin-ridge and
+  the table.
   "home": the hand points down 5 cm above the knob, fingers open, cap seated at angle 0.
 -->
 <mujoco model="cap_scene">
@@ -27,7 +29,7 @@
 
   <default>
     <default class="thread">
-      <geom type="capsule" size="0.003" contype="0" conaffinity="16" rgba="0.9 0.9 0.9 1"/>
+      <geom type="capsule" size="0.003" contype="0" conaffinity="0" rgba="0.9 0.9 0.9 1"/>
     </default>
   </default>
 
@@ -35,6 +37,13 @@
     <geom name="table" type="plane" size="1.5 1.5 0.05" contype="1" conaffinity="1"
           friction="0.8 0.005 0.0001" rgba="0.55 0.45 0.35 1"/>
     <body name="bottle" pos="0.6 0 0">
+      <!-- held by the other hand: stiff horizontal position servos (the perturbation test);
+           armature 5 kg: the holding hand's reflected inertia (a light bottle on unloaded slides
+           makes the pin-ridge contact softer: 3.1 mm instead of 2.6 mm of rise when held).
+           Not a mocap body: MJX (measured) moves a mocap body but leaves its children, the cap,
+           where they were. -->
+      <joint name="bottle_x" type="slide" axis="1 0 0" damping="500" armature="5"/>
+      <joint name="bottle_y" type="slide" axis="0 1 0" damping="500" armature="5"/>
       <geom name="bottle_body" type="cylinder" size="0.035 0.07" pos="0 0 0.07" contype="0"
             conaffinity="0" rgba="0.2 0.5 0.8 0.6"/>
       <geom name="bottle_neck" type="cylinder" size="0.02 0.015" pos="0 0 0.155" contype="0"
@@ -57,11 +66,31 @@
         <geom name="cap_knob" type="capsule" fromto="0 0 0.012 0 0 0.03" size="0.025" mass="0.04"
               contype="1" conaffinity="2" friction="1.2 0.01 0.0001" rgba="0.9 0.6 0.1 1"/>
         <geom name="cap_pin" type="sphere" size="0.003" pos="0.025 0 0" mass="0.002"
-              contype="16" conaffinity="0" friction="0.3 0.005 0.0001" rgba="0.1 0.1 0.1 1"/>
+              contype="0" conaffinity="0" friction="0.3 0.005 0.0001" rgba="0.1 0.1 0.1 1"/>
         <site name="cap" type="sphere" size="0.005" pos="0 0 0.021" group="3"/>
       </body>
     </body>
   </worldbody>
+
+  <!-- Pin and ridge touch through explicit pairs: the cap is a child of the bottle, and MuJoCo
+       filters contacts between a body and its parent once the parent is not welded to the world.
+       condim and friction are what the dynamic contact of the two geoms had (the larger of
+       each: the ridge's default 1, 0.005, 0.0001 against the pin's 0.3, 0.005, 0.0001). -->
+  <contact>
+    <pair geom1="cap_pin" geom2="thread_0" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+    <pair geom1="cap_pin" geom2="thread_1" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+    <pair geom1="cap_pin" geom2="thread_2" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+    <pair geom1="cap_pin" geom2="thread_3" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+    <pair geom1="cap_pin" geom2="thread_4" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+    <pair geom1="cap_pin" geom2="thread_5" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+    <pair geom1="cap_pin" geom2="thread_6" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+    <pair geom1="cap_pin" geom2="thread_7" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+  </contact>
+
+  <actuator>
+    <position name="bottle_x" joint="bottle_x" kp="20000" ctrlrange="-0.1 0.1"/>
+    <position name="bottle_y" joint="bottle_y" kp="20000" ctrlrange="-0.1 0.1"/>
+  </actuator>
 
   <sensor>
     <jointpos name="cap_angle" joint="cap_hinge"/>
@@ -69,6 +98,6 @@
   </sensor>
 
   <keyframe>
-    <key name="home" qpos="0 0.56621 0 1.6482 0 0.92719 0.7 0 0 0 0 0 0 0 0 0 0"/>
+    <key name="home" qpos="0 0.56621 0 1.6482 0 0.92719 0.7 0 0 0 0 0 0 0 0 0 0 0 0"/>
   </keyframe>
 </mujoco>

@@ -1,7 +1,8 @@
 """Unscrewing a cap that may or may not come off, sequenced by a manipulation graph (Sec. 5.5.3).
 
-Scene ``models/cap_scene.xml``: a bottle fixed on the table, its cap on a hinge (about the bottle
-axis) and a slide (along it). A pin on the cap sits under a thread ridge covering 240 degrees of
+Scene ``models/cap_scene.xml``: a bottle on the table, held by the "other hand" (two stiff
+horizontal position servos, 20000 N/m, armature 5 kg), its cap on a hinge (about the bottle axis)
+and a slide (along it). A pin on the cap sits under a thread ridge covering 240 degrees of
 the neck; the cap lifts only once it has been turned past the ridge's end. The cap's initial
 angle is drawn per trial (hidden from the robot) from three bins (``CapConfig.bins``): released
 by the first twist, needing a second twist, or stuck (more rotation than two twists give). The
@@ -23,51 +24,85 @@ goal (``skill_tables``, ``reference``):
     remove        lift it 9 cm further, off the neck (task done)
     regrasp       recovery: open, move up, turn the open hand back, come down and close again
     twist_again   as twist (same ASM statistics)
-    lift_again    as lift (same ASM statistics)
+    lift_again    as lift, with its own ASM statistics (a failure test, see below)
 
-Manipulation graph (``build_graph``, an ``asm.ManipulationGraph``): grasp -> twist -> lift ->
-remove; lift has the recovery edge to regrasp -> twist_again -> lift_again -> remove;
-lift_again has no recovery edge, so a predicted failure there halts (the cap is stuck). The graph
-is evaluated at every control step with the three outcomes of Sec. 5.5.3 (``graph_decision``):
+Manipulation graph (``build_graph``, an ``asm.ManipulationGraph``): grasp -> twist -> lift; lift
+has two nominal successors, remove (the cap came off) and regrasp (it did not: open, turn back,
+grasp again) -> twist_again -> lift_again -> remove; lift_again has no recovery edge, so a
+predicted failure there halts (the cap is stuck). No node has a recovery edge. The graph is
+evaluated at every control step with the three outcomes of Sec. 5.5.3 (``graph_decision``):
 continue; failure predicted (the online detector of Table 5.1 on the current skill's statistics,
-c = 1e-8, n = 3, m = 5) -> the recovery successor or halt; converged (the skill's duration
-elapsed) -> the most likely valid successor (Eq. 5.11 of the current sample under each
-successor's initial statistics). Nothing else switches. Every node here has at most one nominal
-and one recovery successor, so the Eq. (5.11) choice among valid successors is trivial in this
-graph (the scores are computed and passed all the same); the branch is decided by failure
-prediction at the lift test, as in Fig. 5.21 (top row: the cap did not come off, the hand
-re-opens; bottom row: it came off and is removed). After a halt or the end of the task the
-executor holds the last reference (pseudo-node ``HOLD``).
+c = 1e-8, n = 3, m = 5) -> halt (no recovery edge); converged (the skill's duration elapsed) ->
+the most likely valid successor, Eq. (5.11): the naive-Bayes NLL of the current sample under
+each successor's initial statistics. At every step the Eq. (5.11) scores of all nominal
+successors are computed and compared (``GraphStep.choice``, ``CapPlan.choice``: Sec. 5.5.4,
+"the likelihood of the current state has been assessed at all time steps and compared with all
+potential successor ASMs"); the switch itself waits for convergence (Sec. 5.5.3: no switching
+mid-movement). Two decision types therefore decide the branch (``DECISION_TYPES``): at the
+first lift test the Eq. (5.11) choice between remove and regrasp, as in Fig. 5.21 (top row: the
+cap did not come off, the hand re-opens; bottom row: it came off and is removed); at the second
+the failure prediction (a held cap is a failure of lift_again, whose statistics are fit on the
+executions that lifted it). The first lift test's statistics are fit on all its complete
+executions (both outcomes are nominal there), so its own detector does not flag a held cap.
+After a halt or the end of the task the executor holds the last reference (pseudo-node
+``HOLD``).
 
 Control (``rollout``): every 4 ms (2 physics steps of 2 ms) one ``jaxasm.sim.controller_step``:
 the Cartesian arm law of Eq. (5.6)-(5.7) towards the skill's reference (posture: the home
 joint angles) and the finger law of Eq. (5.10) with ``release`` (the knuckle-torque integral is
-dropped wherever the set point is <= 0). The fingers are position-controlled only: the proximal
-targets ``finger_close`` lie about 0.2 rad past contact with the knob (f1 and f2 touch it near
-0.25 rad, the thumb f3 near 0.07), about 7 N per finger; the knuckle set point is 0 (with a
-non-zero set point the PI wound up, since the contact is on the proximal links whose torque the
-distal knuckle sensor does not see, and the fingers wrapped round the knob).
+dropped wherever the set point is <= 0). The proximal finger targets ``finger_close`` lie about
+0.2 rad past contact with the knob (f1 and f2 touch it near 0.25 rad, the thumb f3 near 0.07),
+about 7 N per finger; outside the twists the knuckle set point is 0 (with a fixed non-zero set
+point the PI wound up, since the contact is on the proximal links whose torque the distal
+knuckle sensor does not see, and the fingers wrapped round the knob).
 
-Simplifications, said plainly: the bottle is fixed (no second arm); the cap slides along a guide
-after release instead of becoming a free body; the wrist turns the cap once per twist and the
-recovery re-grasps it (an unscrewing ratchet); the skill demonstrations are synthetic
-(minimum-jerk) rather than kinesthetic; "convergence" is the end of the skill's duration; the
-expected sensor trajectories are used by the detector as statistics, not as sensor DMPs in a
-feedback loop (no force control). The features (``features``) are a Tab. 5.19 subset (42
-values): 3 proximal finger angles, the wrist contact wrench (hand frame, 6), 3 knuckle torques,
-distances from the three fingertips and the palm pad to the knob (4), palm and tool pose
-relative to the tracked cap (14) and their relative velocities (12). The cap is tracked by
-position only: the knob is rotationally symmetric, so its turn angle is not observable (its
-frame takes the bottle's orientation). No audio features (the simulator has no sound). The
-branch is easy to sense: a held cap pulls about 15-20 N on the wrist during the lift test, a
-free one under 1 N.
+Force control during the twists (``force_reference``, Fig. 5.11 and Sec. 5.5.4: "the forces and
+torques experienced at the wrists are being controlled, so are the finger torques ... The
+desired control input has been acquired from past experiences"): the twist's ``force_window``
+switches on the wrist force PI of Eq. (5.8) (summed with the position law as Eq. 5.9) towards
+the twist ASM's mean contact wrench at the current step (hand frame, rotated into the world) and
+sets the knuckle-torque set points of Eq. (5.10) to its mean knuckle torques (about 0.005-0.015
+N m: the PI holds what the fingers felt in past twists). ``CapParams.force_gain`` scales the
+loops (0 in training round 1, before any expectation exists). Outside the twists the wrench set
+point is the measurement and the loop's gain 0; its integral restarts with every execution.
+
+Perturbation test (Fig. 5.22: the bottle is moved while the robot unscrews the cap): with
+``CapParams.perturb`` on, the servos' targets move the bottle horizontally by
+``CapModel.perturbation`` (length uniform in ``perturb_range``, 1.5-3 cm, direction uniform,
+drawn by ``randomize``) over the middle of the first twist (``perturb_window``: 20-60 % of it,
+0.4 s, minimum jerk), and it stays there. The robot tracks the bottle (Sec. 5.5.4: the goal pose
+follows the object pose estimate; here the bottle's measured displacement and velocity every
+control step): every skill's reference lives in the tracked bottle's frame (``reference``'s
+``shift``). Modelling choices of this test, all for Fig. 5.22: the servos (20000 N/m, armature
+5 kg: a held bottle, the pin-ridge contact as stiff as with the fixed bottle, tested), the
+displacement range and timing (the thesis gives no numbers: "significant perturbations"), and
+perfect tracking at 250 Hz (the thesis tracks at 30 Hz).
+
+Simplifications, said plainly: the bottle is moved by servos, not by a second arm; the cap
+slides along a guide after release instead of becoming a free body; the wrist turns the cap
+once per twist and the recovery re-grasps it (an unscrewing ratchet); the skill demonstrations
+are synthetic (minimum-jerk) rather than kinesthetic; "convergence" is the end of the skill's
+duration; the expected sensor values are read from the statistics' mean at the current step, not
+from sensor DMPs, and force control acts only during the twists.
+
+The features (``features``) are a Tab. 5.19 subset (42 values): 3 proximal finger angles, the
+wrist contact wrench (hand frame, 6), 3 knuckle torques, distances from the three fingertips and
+the palm pad to the knob (4), palm and tool pose relative to the tracked cap (14) and their
+relative velocities (12). The cap is tracked by position only: the knob is rotationally
+symmetric, so its turn angle is not observable. Its frame is oriented like the hand at home
+(modelling choice: any frame about the bottle axis is as good; with the bottle's own orientation
+the hand pointing down sat at a half turn, where the relative quaternion's sign convention w
+>= 0 flips it for a slight tilt, a 2.0 jump in a feature with a 0.01 floor: the detector flagged
+perturbed twists on it). No audio features (the simulator has no sound). The branch is easy to
+sense: a held cap pulls about 15-20 N on the wrist during the lift test, a free one under 1 N.
 
 Training (``fit_statistics``): each ASM's statistics are fit on its successful executions
 (``asm.fit_statistics``, std floored at the sensors' resolution, ``FLOORS``: without the floors
 a signal that barely moved in the few training executions would flag any test deviation). While
 the statistics are being learned a teacher (``CapParams.teacher``) replaces the detector of
 chosen nodes: it says whether a lift test failed from the simulator's cap height at the lift's
-end (Sec. 5.5.3: recovery behaviours are taught after the failure was observed).
+end, and at the branch point it names the successor from the same label (Sec. 5.5.3: recovery
+behaviours are taught after the failure was observed).
 
 Protocol (``jaxasm.sim.tasks``):
 
@@ -77,10 +112,12 @@ Protocol (``jaxasm.sim.tasks``):
   at random, uniform in it; ``reset_at`` takes the angle, ``initial_states`` does the same on
   the host for a batch, without an MJX forward to compile); ``randomize`` scales the knob's
   sliding friction and the cap's mass and inertia per environment (``friction_range``,
-  ``mass_range``: 0.8-1.2);
+  ``mass_range``: 0.8-1.2) and draws the bottle's perturbation (used when ``CapParams.perturb``
+  is on);
 * ``rollout(config, model, state, CapParams) -> Trace``: the whole graph execution (``horizon``
   steps: the longest path plus a margin); ``plan`` = ``CapPlan`` (node, local step, graph
-  outcome, detector flag, Eq. 5.11 scores), ``world`` = ``CapWorld`` (cap height and angle),
+  outcome, detector flag, Eq. 5.11 scores, the per-step successor choice), ``world`` =
+  ``CapWorld`` (cap height and angle, the bottle's displacement),
   ``sensors`` = ``CapSensors`` (the 42 features, the grasp site position);
 * ``cost``: 0 at every step, plus a terminal cost of 1 when the trial did not end as it should
   (``CapOutcome.correct``); a rollout is valid when it did not diverge and every Eq. (5.11)
@@ -90,10 +127,11 @@ Protocol (``jaxasm.sim.tasks``):
   twists, a halt at the second lift test with the cap on when stuck) and the figures of
   ``experiments/manipulation_graph.py``;
 * ``demonstration``: the synthetic demonstrations of the skills, and as the initial policy the
-  placeholder statistics with the teacher judging every node (training round 1).
+  placeholder statistics with the teacher judging every node, force control off (training
+  round 1).
 
 Host-side analysis of executed batches (NumPy): ``executions``, ``execution_success``,
-``fit_statistics``, ``analyse``.
+``fit_statistics``, ``choice_record``, ``analyse``.
 """
 
 from __future__ import annotations
@@ -127,10 +165,19 @@ from jaxasm.sim.tasks.base import Demonstration, Trace, register
 
 SKILLS = ("grasp", "twist", "lift", "remove", "regrasp", "twist_again", "lift_again")
 LIFT_TESTS = ("lift", "lift_again")
-ASM_OF = (0, 1, 2, 3, 4, 1, 2)  # node -> ASM (statistics shared by the repeated skills)
+# node -> ASM: twist_again shares the twist's statistics; the two lift tests have their own (the
+# first is a branch point whose executions end either way, the second a failure test fit on the
+# executions that lifted the cap).
+ASM_OF = (0, 1, 2, 3, 4, 1, 5)
 DEF_OF_NODE = (0, 1, 2, 3, 4, 1, 2)  # node -> skill definition (``skill_defs``)
-N_ASM = 5
+N_ASM = 6
+ASM_NAMES = ("grasp", "twist", "lift", "remove", "regrasp", "lift_again")
 HOLD = len(SKILLS)  # pseudo-node after halt / done: hold the last reference
+# The branch point: lift's two nominal successors, for a free and for a held cap.
+BRANCH_NODE = SKILLS.index("lift")
+IF_FREE, IF_HELD = SKILLS.index("remove"), SKILLS.index("regrasp")
+# Decision types of ``analyse``: how each lift test's branch is decided.
+DECISION_TYPES = {"lift": "successor_choice_eq5_11", "lift_again": "failure_prediction"}
 KNOB_SHAPE = asm.ObjectShape("capsule", (0.025, 0.009))
 N_FEATURES = 3 + 6 + 3 + 4 + 26
 # Std floors per feature (the sensors' resolution).
@@ -177,6 +224,9 @@ class CapConfig:
         removed: cap height that counts as removed (m).
         friction_range: factor on the knob's sliding friction (``randomize``).
         mass_range: factor on the cap's mass and inertia (``randomize``).
+        perturb_range: length of the bottle's horizontal displacement in the perturbation test
+            (m, uniform; direction uniform; ``randomize``).
+        perturb_window: when the bottle moves, as fractions of the first twist (min jerk).
         n_steps: rollout horizon in control steps; None: ``horizon`` (the longest path).
         margin_steps: steps after the longest path (None horizon only).
     """
@@ -201,6 +251,8 @@ class CapConfig:
     removed: float = 0.08
     friction_range: tuple[float, float] = (0.8, 1.2)
     mass_range: tuple[float, float] = (0.8, 1.2)
+    perturb_range: tuple[float, float] = (0.015, 0.03)
+    perturb_window: tuple[float, float] = (0.2, 0.6)
     n_steps: int | None = None
     margin_steps: int = 10
 
@@ -226,10 +278,16 @@ class CapConfig:
             raise ValueError(f"rule must be (0 < c < 1, n >= 1, m >= 0), got {self.rule!r}")
         _check_range("friction_range", self.friction_range, positive=True)
         _check_range("mass_range", self.mass_range, positive=True)
+        _check_range("perturb_range", self.perturb_range)
+        _check_range("perturb_window", self.perturb_window)
 
     def controller(self) -> ControllerConfig:
-        """The control step: Cartesian arm, knuckle-torque PI with release (Eq. 5.6-5.10)."""
-        return ControllerConfig(arm="cartesian", release=True, n_substeps=self.n_substeps)
+        """The control step: Cartesian arm plus the wrist force PI (Eq. 5.6-5.9), knuckle-torque
+        PI with release (Eq. 5.10); the force loop's gain is traced (``CapParams.force_gain``
+        times the skill's ``force_on``), 0 outside the twist."""
+        return ControllerConfig(
+            arm="cartesian", force=True, release=True, n_substeps=self.n_substeps
+        )
 
 
 def default_config() -> CapConfig:
@@ -259,6 +317,8 @@ class SkillDef:
         open_window: where the fingers open first (regrasp).
         torque_window: where the knuckle set point is on.
         pos_window: where the demo moves.
+        force_window: where the wrist force loop (Eq. 5.8) and the knuckle-torque loop track
+            the ASM's expected wrench and knuckle torques (Fig. 5.11; None: nowhere).
     """
 
     name: str
@@ -273,6 +333,7 @@ class SkillDef:
     open_window: tuple | None = None
     torque_window: tuple | None = None
     pos_window: tuple = (0.0, 1.0)
+    force_window: tuple | None = None
 
 
 def skill_defs(config: CapConfig) -> tuple[SkillDef, ...]:
@@ -290,7 +351,14 @@ def skill_defs(config: CapConfig) -> tuple[SkillDef, ...]:
             finger_window=(0.55, 0.85),
             torque_window=(0.8, 1.01),
         ),
-        SkillDef("twist", t_twist, turn=twist, turn_window=(0.05, 0.9), torque_window=(0.0, 1.01)),
+        SkillDef(
+            "twist",
+            t_twist,
+            turn=twist,
+            turn_window=(0.05, 0.9),
+            torque_window=(0.0, 1.01),
+            force_window=(0.0, 1.01),
+        ),
         SkillDef("lift", t_lift, delta=(0.0, 0.0, config.lift_height), torque_window=(0.0, 1.01)),
         SkillDef(
             "remove", t_remove, delta=(0.0, 0.0, config.remove_height), torque_window=(0.0, 1.01)
@@ -332,7 +400,7 @@ def build_graph() -> asm.ManipulationGraph:
     g = g.add_skill("twist", predecessors=("grasp",))
     g = g.add_skill("lift", predecessors=("twist",))
     g = g.add_skill("remove", predecessors=("lift",))
-    g = g.add_skill("regrasp", recovers=("lift",))
+    g = g.add_skill("regrasp", predecessors=("lift",))
     g = g.add_skill("twist_again", predecessors=("regrasp",))
     g = g.add_skill("lift_again", predecessors=("twist_again",), successors=("remove",))
     assert g.names == SKILLS
@@ -374,6 +442,8 @@ class SkillTables(NamedTuple):
         finger_goal: [K + 1, 3]; finger_open, finger_close: [K + 1, T] profiles, the target being
             (1 - close) (1 - open) f0 + close goal (f0: the target at the skill's onset).
         torque_on: [K + 1, T] knuckle set point on (1) or off (0).
+        force_on: [K + 1, T] force control of wrist and fingers towards the ASM's expected
+            sensor values on (1) or off (0).
     """
 
     n_steps: np.ndarray
@@ -390,6 +460,7 @@ class SkillTables(NamedTuple):
     finger_open: np.ndarray
     finger_close: np.ndarray
     torque_on: np.ndarray
+    force_on: np.ndarray
 
 
 def skill_tables(config: CapConfig, dt: float) -> SkillTables:
@@ -419,6 +490,7 @@ def skill_tables(config: CapConfig, dt: float) -> SkillTables:
         "finger_open": np.zeros((k, t_max)),
         "finger_close": np.zeros((k, t_max)),
         "torque_on": np.zeros((k, t_max)),
+        "force_on": np.zeros((k, t_max)),
     }
     cfg = dmp.DMPConfig(3, n_basis=config.n_basis)
     zeros, ones = jnp.zeros(3), jnp.ones(3)
@@ -451,6 +523,10 @@ def skill_tables(config: CapConfig, dt: float) -> SkillTables:
             f = np.arange(n) / (n - 1)
             on = ((f >= d.torque_window[0]) & (f < d.torque_window[1])).astype(float)
             tab["torque_on"][node] = np.pad(on, (0, pad), mode="edge")
+        if d.force_window is not None:
+            f = np.arange(n) / (n - 1)
+            on = ((f >= d.force_window[0]) & (f < d.force_window[1])).astype(float)
+            tab["force_on"][node, :n] = on
     return SkillTables(**tab)
 
 
@@ -467,6 +543,9 @@ class CapIds(NamedTuple):
     palm_site: int
     tip_sites: tuple[int, ...]  # f1, f2, f3 fingertips and the palm pad
     knob_geom: int
+    bottle_qpos: tuple[int, int]  # qpos of the bottle's slides x, y
+    bottle_dof: tuple[int, int]  # their dofs
+    bottle_act: tuple[int, int]  # their position servos (the perturbation moves the targets)
 
 
 @jax.tree_util.register_dataclass
@@ -482,6 +561,9 @@ class CapModel:
         masks: ``asm.GraphMasks`` [K, K] of ``build_graph()``.
         knob_goal: [3] the grasp's goal: the knob centre at home, ``grasp_depth`` lower (world).
         quat_home: [4] hand orientation at home.
+        perturbation: [3] where the perturbation test moves the bottle during the first twist
+            (world displacement, m; drawn per environment by ``randomize``, applied when
+            ``CapParams.perturb`` is on).
     """
 
     spec: SceneSpec = dataclasses.field(metadata=dict(static=True))
@@ -491,6 +573,7 @@ class CapModel:
     masks: asm.GraphMasks
     knob_goal: jax.Array
     quat_home: jax.Array
+    perturbation: jax.Array
 
 
 def load(config: CapConfig) -> tuple[mujoco.MjModel, CapModel]:
@@ -507,6 +590,9 @@ def load(config: CapConfig) -> tuple[mujoco.MjModel, CapModel]:
         palm_site=int(mj.site("palm_pad").id),
         tip_sites=tuple(int(mj.site(n).id) for n in ("f1_tip", "f2_tip", "f3_tip", "palm_pad")),
         knob_geom=int(mj.geom("cap_knob").id),
+        bottle_qpos=tuple(int(mj.joint(n).qposadr[0]) for n in ("bottle_x", "bottle_y")),
+        bottle_dof=tuple(int(mj.joint(n).dofadr[0]) for n in ("bottle_x", "bottle_y")),
+        bottle_act=tuple(int(mj.actuator(n).id) for n in ("bottle_x", "bottle_y")),
     )
     tables = skill_tables(config, config.controller().dt(spec))
     knob_goal = d.site_xpos[ids.cap_site] + np.array([0.0, 0.0, -config.grasp_depth])
@@ -518,6 +604,7 @@ def load(config: CapConfig) -> tuple[mujoco.MjModel, CapModel]:
         masks=build_graph().masks(),
         knob_goal=jnp.asarray(knob_goal),
         quat_home=jnp.asarray(q),
+        perturbation=jnp.zeros(3),
     )
     return mj, model
 
@@ -578,16 +665,18 @@ def sample_angles(config: CapConfig, key: jax.Array, n: int, bins=None):
 
 
 def randomize(config: CapConfig, model: CapModel, keys: jax.Array):
-    """Per-environment knob friction and cap mass (mujoco_playground style).
+    """Per-environment knob friction, cap mass and bottle perturbation (mujoco_playground style).
 
     Args:
-        config: ``friction_range`` and ``mass_range`` (uniform scale factors).
+        config: ``friction_range`` and ``mass_range`` (uniform scale factors),
+            ``perturb_range`` (the perturbation's length, m; its horizontal direction uniform).
         model: unbatched ``CapModel``.
         keys: [B] PRNG keys.
 
     Returns:
         ``(model, in_axes)``: the ``mjx.Model``'s ``geom_friction``, ``body_mass`` and
-        ``body_inertia`` batched [B, ...], and the matching ``CapModel`` of vmap axes.
+        ``body_inertia`` and the ``perturbation`` batched [B, ...], and the matching
+        ``CapModel`` of vmap axes.
     """
     m, ids = model.mjx, model.ids
     geoms = jnp.asarray([ids.knob_geom], jnp.int32)
@@ -601,14 +690,22 @@ def randomize(config: CapConfig, model: CapModel, keys: jax.Array):
         s = jax.random.uniform(km, (), minval=m_lo, maxval=m_hi)
         mass = m.body_mass.at[ids.cap_body].multiply(s)
         inertia = m.body_inertia.at[ids.cap_body].multiply(s)
-        return friction, mass, inertia
+        # Its own stream (fold_in), so that friction and mass are drawn as before.
+        k_dir, k_len = jax.random.split(jax.random.fold_in(k, 2))
+        phi = jax.random.uniform(k_dir, (), minval=0.0, maxval=2.0 * jnp.pi)
+        length = jax.random.uniform(k_len, (), minval=p_lo, maxval=p_hi)
+        shift = length * jnp.stack([jnp.cos(phi), jnp.sin(phi), jnp.zeros_like(phi)])
+        return friction, mass, inertia, shift
 
-    friction, mass, inertia = jax.vmap(one)(keys)
+    p_lo, p_hi = config.perturb_range
+    friction, mass, inertia, shift = jax.vmap(one)(keys)
     batched = m.tree_replace(
         {"geom_friction": friction, "body_mass": mass, "body_inertia": inertia}
     )
-    in_axes = dataclasses.replace(jax.tree.map(lambda _: None, model), mjx=randomized_in_axes(m))
-    return dataclasses.replace(model, mjx=batched), in_axes
+    in_axes = dataclasses.replace(
+        jax.tree.map(lambda _: None, model), mjx=randomized_in_axes(m), perturbation=0
+    )
+    return dataclasses.replace(model, mjx=batched, perturbation=shift), in_axes
 
 
 # --- one control step: reference, features, graph decision -------------------------------------
@@ -654,8 +751,8 @@ def features(model: CapModel, data: mjx.Data, prev: Frames, dt: float):
 
     palm = frame(now.palm_pos, now.palm_quat, prev.palm_pos, prev.palm_quat)
     tool = frame(now.tool_pos, now.tool_quat, prev.tool_pos, prev.tool_quat)
-    bottle_quat = jnp.asarray([1.0, 0.0, 0.0, 0.0], now.cap_pos.dtype)
-    cap = asm.Frame(now.cap_pos, bottle_quat, (now.cap_pos - prev.cap_pos) / dt, zeros)
+    # The tracked cap frame is oriented like the hand at home (module docstring).
+    cap = asm.Frame(now.cap_pos, model.quat_home, (now.cap_pos - prev.cap_pos) / dt, zeros)
     points = data.site_xpos[np.asarray(model.ids.tip_sites)]
     virtual = asm.hand_object_features(palm, tool, cap, points, KNOB_SHAPE)
     x = jnp.concatenate([fingers, sens.contact_wrench, sens.finger_torque, virtual])
@@ -678,19 +775,26 @@ class Reference(NamedTuple):
     yaw: jax.Array
 
 
-def reference(config: CapConfig, model: CapModel, node, t, start, yaw0, f0) -> Reference:
+def reference(
+    config: CapConfig, model: CapModel, node, t, start, yaw0, f0, shift=None
+) -> Reference:
     """Set points of node ``node`` at its local step ``t`` (beyond its duration: held).
 
     Position: x0 + y_free(t) + (g - x0) u(t) (``skill_tables``) from ``start`` [3] to the goal
-    (the knob, or start + delta); yaw: ``yaw0`` plus the node's turn profile; fingers: from the
-    targets ``f0`` [3] at the node's onset, opened and closed by its profiles.
+    (the knob, or start + delta), in the bottle's frame: ``start`` is the grasp site at the
+    onset less the bottle's displacement then, and the tracked bottle's displacement from home
+    now, ``shift`` [3] (default 0), is added (Sec. 5.5.4: the goal follows the object pose
+    estimate; the bottle only translates, so the frame is a translation); yaw: ``yaw0`` plus the
+    node's turn profile; fingers: from the targets ``f0`` [3] at the node's onset, opened and
+    closed by its profiles.
     """
     tab = model.tables
     n = tab.n_steps[node]
     tt = jnp.minimum(t, n - 1)
     moving = t < n
+    shift = jnp.zeros(3, start.dtype) if shift is None else shift
     goal = jnp.where(tab.goal_at_knob[node], model.knob_goal, start + tab.delta[node])
-    pos = start + tab.y_free[node, tt] + (goal - start) * tab.u_goal[node, tt]
+    pos = shift + start + tab.y_free[node, tt] + (goal - start) * tab.u_goal[node, tt]
     vel = tab.v_free[node, tt] + (goal - start) * tab.du_goal[node, tt]
     vel = jnp.where(moving, vel, 0.0)
     yaw = yaw0 + tab.turn[node] * tab.turn_s[node, tt]
@@ -701,6 +805,34 @@ def reference(config: CapConfig, model: CapModel, node, t, start, yaw0, f0) -> R
     fingers = (1.0 - s_close) * f0 * (1.0 - s_open) + s_close * tab.finger_goal[node]
     torque = config.finger_torque * tab.torque_on[node, tt] * jnp.ones(3)
     return Reference(ArmReference(pos, vel, quat, omega), fingers, torque, yaw)
+
+
+def force_reference(model: CapModel, stats, node, t, rot, measured):
+    """Set points of the force loops from the current ASM's expected sensor values (Fig. 5.11).
+
+    Where the node's ``force_on`` schedule is on, the wrist wrench of Eq. (5.8) tracks the ASM's
+    mean contact wrench at step ``t`` (features 3:9, hand frame, rotated into the world by
+    ``rot``) and the knuckle-torque loop of Eq. (5.10) its mean knuckle torques (features 9:12);
+    elsewhere the wrench set point is the measured wrench (no error, the integral decays).
+
+    Args:
+        model: ``CapModel``.
+        stats: ASM statistics [N_ASM, T, S].
+        node: [] node; t: [] its local step.
+        rot: [3, 3] F/T site orientation (hand frame -> world).
+        measured: [6] measured contact wrench on the robot, world frame.
+
+    Returns:
+        ``(on [], wrench_des [6] world, knuckle_des [3])``.
+    """
+    tab = model.tables
+    n = tab.n_steps[node]
+    on = tab.force_on[node, jnp.minimum(t, n - 1)] * (t < n)
+    asm_of = jnp.asarray(ASM_OF + (0,), jnp.int32)
+    mean = stats.mean[asm_of[node], jnp.minimum(t, stats.mean.shape[1] - 1)]
+    w = mean[3:9]
+    expected = jnp.concatenate([rot @ w[:3], rot @ w[3:]])
+    return on, jnp.where(on > 0, expected, measured), mean[9:12]
 
 
 class GraphStep(NamedTuple):
@@ -714,6 +846,8 @@ class GraphStep(NamedTuple):
             and DONE, else the current node).
         changed: [] bool, the node changed (a new execution starts).
         scores: [K] Eq. (5.11) NLL of the sample under each node's initial statistics.
+        choice: [] int32 the nominal successor of least score at this step (-1: the node has
+            none), the choice the graph would take if the node converged now.
     """
 
     det: asm.DetectorState
@@ -722,6 +856,7 @@ class GraphStep(NamedTuple):
     node: jax.Array
     changed: jax.Array
     scores: jax.Array
+    choice: jax.Array
 
 
 def graph_decision(
@@ -732,7 +867,10 @@ def graph_decision(
     The current skill's ASM runs the online detector of Table 5.1 on the sample (``config.rule``
     c, n, m); the skill has converged when its duration has elapsed. ``asm.graph_step`` then
     continues, recovers (failure), switches to the most likely valid successor (convergence;
-    Eq. 5.11 of the sample under each candidate's initial statistics) or stops.
+    Eq. 5.11 of the sample under each candidate's initial statistics) or stops. The Eq. (5.11)
+    comparison of all nominal successors is made at every step (``GraphStep.choice``, Sec.
+    5.5.4: "assessed at all time steps and compared with all potential successor ASMs"); the
+    switch itself waits for convergence (Sec. 5.5.3: no switching mid-movement).
 
     Args:
         config: ``CapConfig``.
@@ -744,7 +882,9 @@ def graph_decision(
         x: [S] features after the step.
         node: [] current node (HOLD once stopped); t: [] its local step.
         teacher: [K + 1] bool, per node: the teacher's ``oracle_failed`` replaces the detector
-            (training; it only counts at convergence: the teacher judges the finished lift).
+            (training; it only counts at convergence: the teacher judges the finished lift); at
+            the branch point (``BRANCH_NODE``) it names the successor instead (regrasp when the
+            cap is held, remove when free) in place of the Eq. (5.11) choice.
         oracle_failed: [] bool.
 
     Returns:
@@ -757,16 +897,26 @@ def graph_decision(
     det = asm.detector_step(st, det, x, t_clip, c, n_rule, m_rule)
     running = node != HOLD
     converged = (t >= n_steps[node] - 1) & running
-    failed = jnp.where(teacher[node], oracle_failed & converged, det.failed) & running
+    branch = node == BRANCH_NODE
+    told = jnp.where(branch, False, oracle_failed & converged)
+    failed = jnp.where(teacher[node], told, det.failed) & running
     nll0 = jax.vmap(lambda mu, sd: asm.negative_log_likelihood(st._replace(mean=mu, std=sd), x, 0))(
         stats.mean, stats.std
     )
     scores = nll0[asm_of[: len(SKILLS)]]
-    graph, dec = asm.graph_step(masks, graph, failed, converged, scores)
+    k = len(SKILLS)
+    successors = masks.nominal[jnp.minimum(node, k - 1)] & running
+    choice = jnp.where(
+        jnp.any(successors), jnp.argmin(jnp.where(successors, scores, jnp.inf)), -1
+    ).astype(jnp.int32)
+    target = jnp.where(oracle_failed, IF_HELD, IF_FREE)
+    taught = jnp.where(jnp.arange(k) == target, 0.0, 1.0).astype(scores.dtype)
+    decide_with = jnp.where(teacher[node] & branch, taught, scores)
+    graph, dec = asm.graph_step(masks, graph, failed, converged, decide_with)
     switch = running & ((dec.outcome == asm.graph.RECOVER) | (dec.outcome == asm.graph.SWITCH))
     stop = running & ((dec.outcome == asm.graph.HALT) | (dec.outcome == asm.graph.DONE))
     new_node = jnp.where(switch, dec.next_skill, jnp.where(stop, HOLD, node)).astype(jnp.int32)
-    return GraphStep(det, graph, dec, new_node, switch | stop, scores)
+    return GraphStep(det, graph, dec, new_node, switch | stop, scores, choice)
 
 
 # --- rollout -----------------------------------------------------------------------------------
@@ -779,10 +929,24 @@ class CapParams(NamedTuple):
         stats: ``asm.SensorStatistics`` of the ASMs stacked [N_ASM, T_max, S] (``fit_statistics``
             or ``initial_statistics``).
         teacher: [K + 1] bool, nodes whose failure the teacher judges (``teacher_flags``).
+        force_gain: [] 0..1 factor on the force loops of wrist and fingers towards the ASMs'
+            expected sensor values where a skill's ``force_on`` is on (0: position control
+            only, as in training round 1, before any expectation was learned).
+        perturb: [] 0..1 factor on the bottle's perturbation (``CapModel.perturbation``) during
+            the first twist (the test of Fig. 5.22).
     """
 
     stats: asm.SensorStatistics
     teacher: jax.Array
+    force_gain: jax.Array
+    perturb: jax.Array
+
+
+def cap_params(stats, teacher, force_gain=0.0, perturb=0.0) -> CapParams:
+    """``CapParams`` with the two factors as float32 arrays (one pytree type for every call)."""
+    return CapParams(
+        stats, teacher, jnp.asarray(force_gain, jnp.float32), jnp.asarray(perturb, jnp.float32)
+    )
 
 
 def teacher_flags(nodes=SKILLS) -> jax.Array:
@@ -820,6 +984,8 @@ class CapPlan(NamedTuple):
         outcome: graph outcome after the step (``asm.graph`` codes; -1 once stopped).
         det_failed: the current execution's detector flags a failure.
         scores: [T, K] Eq. (5.11) NLL of the sample under each node's initial statistics.
+        choice: [T] the nominal successor of least score at each step (``GraphStep.choice``;
+            -1 where the node has none or the graph has stopped).
     """
 
     node: jax.Array
@@ -827,13 +993,16 @@ class CapPlan(NamedTuple):
     outcome: jax.Array
     det_failed: jax.Array
     scores: jax.Array
+    choice: jax.Array
 
 
 class CapWorld(NamedTuple):
-    """Simulated truth after each step, [T]: cap height on its slide (m), cap angle (rad)."""
+    """Simulated truth after each step, [T]: cap height on its slide (m), cap angle (rad), the
+    bottle's displacement from home ``bottle_shift`` [T, 3] (m; the perturbation test)."""
 
     cap_height: jax.Array
     cap_angle: jax.Array
+    bottle_shift: jax.Array
 
 
 class CapSensors(NamedTuple):
@@ -856,13 +1025,30 @@ class _Carry(NamedTuple):
     prev: Frames
 
 
+def perturbation_profile(config: CapConfig, spec: SceneSpec) -> np.ndarray:
+    """[T] 0 -> 1 (minimum jerk) of the bottle's perturbation over the rollout's control steps.
+
+    The bottle moves over ``config.perturb_window`` (fractions of the first twist, which always
+    starts when the grasp's duration has elapsed) and stays there.
+    """
+    dt = config.controller().dt(spec)
+    n = skill_steps(config, dt)
+    a, b = config.perturb_window
+    k = np.arange(horizon(config, spec), dtype=float)
+    u = np.clip((k - n[0] - a * n[1]) / max((b - a) * n[1], 1e-9), 0.0, 1.0)
+    return min_jerk(u)
+
+
 def rollout(config: CapConfig, model: CapModel, state: SimState, params: CapParams) -> Trace:
     """Execute the manipulation graph from grasp to done or halt (pure; jit and vmap it).
 
-    Every control step: the current node's ``reference`` -> ``controller_step`` -> ``features``
-    of the new state -> ``graph_decision`` (the teacher's label for the lift tests: the cap
-    below ``config.lifted``). A new execution starts from the current grasp site, yaw and finger
-    targets, with a fresh detector.
+    Every control step: the bottle's servo targets moved by ``params.perturb`` times its
+    perturbation profile -> the current node's ``reference`` in the tracked bottle's frame and
+    the force loops' set points (``force_reference``, scaled by ``params.force_gain``) ->
+    ``controller_step`` (Eq. 5.6-5.10) -> ``features`` of the new state -> ``graph_decision``
+    (the teacher's label for the lift tests: the cap below ``config.lifted``). A new execution
+    starts from the current grasp site, yaw and finger targets, with a fresh detector and no
+    force integral.
 
     Args:
         config: ``CapConfig``.
@@ -883,6 +1069,7 @@ def rollout(config: CapConfig, model: CapModel, state: SimState, params: CapPara
     stats = params.stats
     det0 = asm.init_detector(jax.tree.map(lambda a: a[0], stats))
     is_lift = jnp.asarray([n in LIFT_TESTS for n in SKILLS] + [False])
+    profile = jnp.asarray(perturbation_profile(config, spec), data0.qpos.dtype)
     carry0 = _Carry(
         sim=state,
         ctrl=init_controller(spec, data0),
@@ -896,12 +1083,34 @@ def rollout(config: CapConfig, model: CapModel, state: SimState, params: CapPara
         prev=frames(model, data0),
     )
 
-    def body(c: _Carry, _):
-        ref = reference(config, model, c.node, c.t, c.start, c.yaw0, c.f0)
-        command = Command(
-            arm=ref.arm, q_post=q_post, fingers=FingerReference(ref.fingers, torque=ref.torque)
+    def body(c: _Carry, k):
+        # The other hand moves the bottle (its servos' targets); the bottle is tracked (its
+        # measured displacement and velocity).
+        target = params.perturb * profile[k] * model.perturbation[:2]
+        base = c.sim.data.ctrl.at[np.asarray(model.ids.bottle_act)].set(target)
+        zero = jnp.zeros(1, base.dtype)
+        shift = jnp.concatenate([c.sim.data.qpos[np.asarray(model.ids.bottle_qpos)], zero])
+        shift_vel = jnp.concatenate([c.sim.data.qvel[np.asarray(model.ids.bottle_dof)], zero])
+        sim0 = c.sim
+        sens = read_sensors(spec, model.mjx, sim0.data)
+        ref = reference(config, model, c.node, c.t, c.start, c.yaw0, c.f0, shift)
+        ref = ref._replace(arm=ref.arm._replace(vel=ref.arm.vel + shift_vel))
+        on, wrench_des, knuckle_des = force_reference(
+            model, stats, c.node, c.t, sim0.data.site_xmat[spec.ft_site], sens.contact_wrench_world
         )
-        sim, ctrl, _ = controller_step(spec, ctrl_cfg, model.mjx, c.sim, c.ctrl, command, gains)
+        gain = on * params.force_gain
+        torque = jnp.where(gain > 0, knuckle_des, ref.torque)
+        command = Command(
+            arm=ref.arm,
+            q_post=q_post,
+            force=wrench_des,
+            force_gain=gain,
+            fingers=FingerReference(ref.fingers, torque=torque),
+            ctrl=base,
+        )
+        sim, ctrl, _ = controller_step(
+            spec, ctrl_cfg, model.mjx, sim0, c.ctrl, command, gains, sensors=sens
+        )
         data = sim.data
         x, now = features(model, data, c.prev, dt)
         cap_h = data.qpos[model.ids.slide_qpos]
@@ -921,26 +1130,29 @@ def rollout(config: CapConfig, model: CapModel, state: SimState, params: CapPara
         )
         running = c.node != HOLD
         changed = g.changed
+        arm_state = ctrl.arm._replace(
+            force_integral=jnp.where(changed, 0.0, ctrl.arm.force_integral)
+        )
         new = _Carry(
             sim=sim,
-            ctrl=ctrl,
+            ctrl=ctrl._replace(arm=arm_state),
             graph=g.graph,
             node=g.node,
             t=jnp.where(changed, 0, c.t + 1).astype(jnp.int32),
-            start=jnp.where(changed, data.site_xpos[spec.grasp_site], c.start),
+            start=jnp.where(changed, data.site_xpos[spec.grasp_site] - shift, c.start),
             yaw0=jnp.where(changed, ref.yaw, c.yaw0),
             f0=jnp.where(changed, ref.fingers, c.f0),
             det=jax.tree.map(lambda a, b: jnp.where(changed, a, b), det0, g.det),
             prev=now,
         )
         decided = jnp.where(running, g.decision.outcome, -1)
-        plan = CapPlan(c.node, c.t, decided, g.det.failed & running, g.scores)
-        world = CapWorld(cap_h, data.qpos[model.ids.hinge_qpos])
+        plan = CapPlan(c.node, c.t, decided, g.det.failed & running, g.scores, g.choice)
+        world = CapWorld(cap_h, data.qpos[model.ids.hinge_qpos], shift)
         sensors = CapSensors(x, data.site_xpos[spec.grasp_site])
         return new, (plan, world, sensors, ~sim.diverged, data.qpos)
 
     final, (plan, world, sensors, valid, qpos) = jax.lax.scan(
-        body, carry0, None, length=horizon(config, spec)
+        body, carry0, jnp.arange(horizon(config, spec))
     )
     return Trace(plan, world, sensors, valid, final.sim.diverged, qpos)
 
@@ -1055,7 +1267,7 @@ def demonstration(config: CapConfig, model: CapModel) -> Demonstration:
     demos = {
         d.name: skill_demo(d, n, dt) for d, n in zip(skill_defs(config), skill_steps(config, dt))
     }
-    params = CapParams(initial_statistics(config, model), teacher_flags())
+    params = cap_params(initial_statistics(config, model), teacher_flags())
     return Demonstration(trajectory=demos, dt=dt, params=params)
 
 
@@ -1087,11 +1299,16 @@ def executions(plan: CapPlan, b: int):
 
 
 def execution_success(config: CapConfig, n_steps, trace: Trace, b, node, start, length) -> bool:
-    """Whether one execution succeeded (training labels, from the simulator's state)."""
+    """Whether one execution succeeded (training labels, from the simulator's state).
+
+    A complete execution succeeds, except lift_again (the cap must have come up) and remove (the
+    cap must be removed). The first lift test succeeds either way: it is the branch point, its
+    outcome chooses the successor rather than being a failure.
+    """
     if length < n_steps[node] or not bool(trace.valid[b, start + length - 1]):
         return False
     end_h = float(trace.world.cap_height[b, start + length - 1])
-    if SKILLS[node] in LIFT_TESTS:
+    if SKILLS[node] == "lift_again":  # a failure test: it succeeded when the cap came up
         return end_h >= config.lifted
     if SKILLS[node] == "remove":
         return end_h >= config.removed
@@ -1114,6 +1331,7 @@ def fit_statistics(config: CapConfig, model: CapModel, traces):
     t_max = int(n_steps.max())
     rows = [[] for _ in range(N_ASM)]
     labels = [[] for _ in range(N_ASM)]
+    # (the loop below pools the executions of the nodes sharing an ASM, ``ASM_OF``)
     for trace in traces:
         for b in range(np.shape(trace.plan.node)[0]):
             for node, start, length, _ in executions(trace.plan, b):
@@ -1127,7 +1345,7 @@ def fit_statistics(config: CapConfig, model: CapModel, traces):
     for k in range(N_ASM):
         ok = np.asarray(labels[k], bool)
         if not ok.any():
-            raise ValueError(f"no successful training execution of ASM {k} ({SKILLS[k]})")
+            raise ValueError(f"no successful training execution of ASM {k} ({ASM_NAMES[k]})")
         costs = np.where(ok, 0.0, 1.0)
         stats.append(asm.fit_statistics(np.stack(rows[k]), costs, 0.5, min_std=FLOORS))
         counts.append((int(ok.sum()), int((~ok).sum())))
@@ -1146,12 +1364,39 @@ def signals_out(config: CapConfig, trace: Trace, b, seg, stats) -> list[str]:
     return [labels[j] for j in np.nonzero(z > z_c)[0]]
 
 
+def choice_record(trace: Trace, b, seg, free: bool):
+    """The Eq. (5.11) successor choice of the branch point over one of its executions.
+
+    Returns:
+        dict: ``per_step_correct`` (fraction of the execution's steps whose least-score
+        successor is the right one: remove for a free cap, regrasp for a held one),
+        ``settled_step`` (steps from the onset after which the per-step choice stays right; None if
+        it is wrong at the end) and ``score_margin`` (NLL of the wrong successor minus that of
+        the right one at the last step; > 0: Eq. 5.11 prefers the right one).
+    """
+    _, start, length, _ = seg
+    right = IF_FREE if free else IF_HELD
+    wrong = IF_HELD if free else IF_FREE
+    choice = np.asarray(trace.plan.choice[b, start : start + length])
+    ok = choice == right
+    bad = np.nonzero(~ok)[0]
+    settled = 0 if bad.size == 0 else int(bad[-1]) + 1
+    last = np.asarray(trace.plan.scores[b, start + length - 1])
+    return dict(
+        per_step_correct=float(ok.mean()),
+        settled_step=settled if settled < length else None,
+        score_margin=float(last[wrong] - last[right]),
+    )
+
+
 def analyse(config: CapConfig, model: CapModel, trace: Trace, angles, bins, stats=None):
     """Per-trial records, branch decisions at the lift tests and edges taken, of a batch.
 
-    A branch decision is correct when it recovers (or halts) while the cap was still held by the
-    thread at the lift's onset (angle below ``release_deg``) and goes on to remove when it was
-    free. With ``stats``, recoveries and halts list the features out of the band.
+    A branch decision is correct when it goes to the recovery (regrasp) or halts while the cap
+    was still held by the thread at the lift's onset (angle below ``release_deg``) and goes on
+    to remove when it was free. Its ``decision_type`` (``DECISION_TYPES``): at the first lift
+    the Eq. (5.11) choice between the two nominal successors, at the second the failure
+    prediction of the detector (halt). With ``stats``, halts list the features out of the band.
 
     Args:
         config, model: the task.
@@ -1175,28 +1420,33 @@ def analyse(config: CapConfig, model: CapModel, trace: Trace, angles, bins, stat
             e = (SKILLS[n0], SKILLS[n1])
             edges[e] = edges.get(e, 0) + 1
             invalid += e not in allowed
-        for seg in segs:
+        for i, seg in enumerate(segs):
             node, start, length, out = seg
             if SKILLS[node] not in LIFT_TESTS:
                 continue
             angle0 = float(trace.world.cap_angle[b, start])
             free = angle0 >= release
-            recovered = out in (asm.graph.RECOVER, asm.graph.HALT)
-            decisions.append(
-                dict(
-                    trial=b,
-                    skill=SKILLS[node],
-                    cap_angle_deg=np.rad2deg(angle0),
-                    truth="free" if free else "held",
-                    decision="recover_or_halt" if recovered else "continue_to_remove",
-                    step=length,
-                    correct=bool(free != recovered),
-                    ambiguous=bool(abs(np.rad2deg(angle0) - config.release_deg) < 8.0),
-                    signals_out=signals_out(config, trace, b, seg, stats)
-                    if recovered and stats is not None
-                    else None,
-                )
+            nxt = SKILLS[segs[i + 1][0]] if i + 1 < len(segs) else None
+            recovered = nxt != "remove"
+            record = dict(
+                trial=b,
+                skill=SKILLS[node],
+                decision_type=DECISION_TYPES[SKILLS[node]],
+                outcome=asm.graph.OUTCOMES[out] if out >= 0 else "running",
+                cap_angle_deg=np.rad2deg(angle0),
+                truth="free" if free else "held",
+                decision="recover_or_halt" if recovered else "continue_to_remove",
+                next_skill=nxt,
+                step=length,
+                correct=bool(free != recovered),
+                ambiguous=bool(abs(np.rad2deg(angle0) - config.release_deg) < 8.0),
+                signals_out=signals_out(config, trace, b, seg, stats)
+                if out in (asm.graph.RECOVER, asm.graph.HALT) and stats is not None
+                else None,
             )
+            if node == BRANCH_NODE:
+                record.update(choice_record(trace, b, seg, free))
+            decisions.append(record)
         last = segs[-1]
         final = int(trace.plan.outcome[b][last[1] + last[2] - 1])
         h = float(trace.world.cap_height[b, -1])

@@ -117,6 +117,13 @@ def test_randomize_scales_knob_friction_and_cap_mass(task):
     np.testing.assert_allclose(inertia, np.repeat(mass[:, None], 3, axis=1), rtol=1e-6)
     assert 0.8 <= mass.min() < 0.9 and 1.1 < mass.max() <= 1.2
     assert in_axes.mjx.geom_friction == 0 and in_axes.tables.y_free is None
+    # The perturbation: horizontal, its length in perturb_range, its direction all round.
+    shift = np.asarray(model.perturbation)
+    length = np.linalg.norm(shift, axis=1)
+    lo, hi = task.config.perturb_range
+    assert np.all(shift[:, 2] == 0.0) and lo <= length.min() and length.max() <= hi + 1e-6
+    quadrants = set(np.sign(shift[:, 0]) * 2 + np.sign(shift[:, 1]))
+    assert in_axes.perturbation == 0 and len(quadrants) == 4
 
 
 def test_skill_tables_generalise_each_dmp_exactly(task):
@@ -268,21 +275,39 @@ def test_branch_signal_separates_free_and_held_caps(scene):
 
 
 def _random_stats(key, n_steps, n_features):
+    """Statistics of the ASMs for the synthetic streams: every ASM mean 1 (sd 0.1), except the
+    first lift test's (both outcomes are nominal there: sd 2, so +3 does not flag) and the
+    regrasp's first step (mean 4: it follows a lift that held the cap, which reads +3)."""
     traces = 1.0 + 0.1 * jax.random.normal(key, (6, n_steps, n_features))
     one = asm.fit_statistics(traces, jnp.zeros(6), 1.0, min_std=0.05)
-    return jax.tree.map(lambda *a: jnp.stack(a), *([one] * cap.N_ASM))
+    stats = jax.tree.map(lambda *a: jnp.stack(a), *([one] * cap.N_ASM))
+    lift, regrasp = cap.ASM_OF[cap.SKILLS.index("lift")], cap.ASM_OF[cap.SKILLS.index("regrasp")]
+    std = stats.std.at[lift].set(2.0)
+    mean = stats.mean.at[regrasp, 0].set(4.0)
+    return stats._replace(mean=mean, std=std)
+
+
+def _nll(x, mu, sd):
+    """Eq. (5.11), independently: -sum_i log N(x_i; mu_i, sd_i), float64 NumPy."""
+    x, mu, sd = (np.asarray(a, np.float64) for a in (x, mu, sd))
+    return float(np.sum(0.5 * ((x - mu) / sd) ** 2 + np.log(sd) + 0.5 * np.log(2.0 * np.pi)))
 
 
 def test_graph_decisions_only_take_graph_edges():
-    """The rollout's decision function only moves along the graph's nominal or recovery edges.
+    """The rollout's decision function only moves along the graph's edges, and the first lift
+    test's successor is the Eq. (5.11) choice among its two nominal successors at every step.
 
     Feature streams are drawn from the statistics (nominal) except where a trial's cap is held:
-    then the lift test sees a large deviation in many signals (a failure), and some trials get
+    then the lift tests read +3 in every signal. At the first lift test that is nominal (its
+    statistics cover both outcomes) and Eq. (5.11) picks regrasp, whose first step expects it,
+    over remove; at the second it is a failure without a recovery edge (halt). Some trials get
     bursts of deviations in other skills (failures where no recovery edge exists). Every path of
-    the graph is exercised; every step's decision is checked against the graph's masks.
+    the graph is exercised; every step's decision is checked against the graph's masks, and every
+    step's choice and scores against an independent NumPy computation of Eq. (5.11).
     """
     graph = cap.build_graph()
     masks = graph.masks()
+    assert graph.successors("lift") == ("remove", "regrasp")
     n_steps = jnp.asarray([12, 10, 8, 9, 11, 10, 8, 12], jnp.int32)  # short skills, HOLD last
     stats = _random_stats(jax.random.PRNGKey(0), 12, cap.N_FEATURES)
     no_teacher = jnp.zeros(len(cap.SKILLS) + 1, bool)
@@ -304,32 +329,45 @@ def test_graph_decisions_only_take_graph_edges():
             fresh = asm.init_detector(stats0)
             det = jax.tree.map(lambda a, b: jnp.where(g.changed, a, b), fresh, g.det)
             tl = jnp.where(g.changed, 0, tl + 1)
-            return (det, g.graph, g.node, tl), (node, g.node, g.decision.outcome)
+            out = (node, g.node, g.decision.outcome, g.choice, g.scores, x)
+            return (det, g.graph, g.node, tl), out
 
         init = (asm.init_detector(stats0), asm.init_graph_state(0), jnp.int32(0), jnp.int32(0))
         return jax.lax.scan(body, init, jnp.arange(n_total))[1]
 
     held1 = jnp.asarray([False, True, True, False, True, True])
     held2 = jnp.asarray([False, False, True, False, True, False])
-    # Bursts of 5 steps: in grasp, in twist, and in the regrasp after a failed lift test.
+    # Bursts of 5 steps: in grasp, in twist, and in the regrasp after a held first lift test.
     burst_at = jnp.asarray([-10, -10, -10, 3, 14, 32])
     keys = jax.random.split(jax.random.PRNGKey(1), 6)
-    node, new_node, outcome = (
+    node, new_node, outcome, choice, scores, xs = (
         np.asarray(a) for a in jax.jit(jax.vmap(one))(keys, held1, held2, burst_at)
     )
     nominal, recovery = np.asarray(masks.nominal), np.asarray(masks.recovery)
-    visited, ends = set(), []
+    mean, std = np.asarray(stats.mean), np.asarray(stats.std)
+    visited, ends, lift_choices = set(), [], []
     for trial in range(6):
         end = None
-        for a, b, o in zip(node[trial], new_node[trial], outcome[trial]):
+        for i, (a, b, o) in enumerate(zip(node[trial], new_node[trial], outcome[trial])):
             if a == cap.HOLD:
-                assert b == cap.HOLD  # stopped stays stopped
+                assert b == cap.HOLD and choice[trial, i] == -1  # stopped stays stopped
                 continue
+            # Eq. (5.11) of the sample under every node's initial statistics, and the choice
+            # among the nominal successors, at every step.
+            x = xs[trial, i]
+            want = [_nll(x, mean[cap.ASM_OF[k], 0], std[cap.ASM_OF[k], 0]) for k in range(7)]
+            np.testing.assert_allclose(scores[trial, i], want, rtol=1e-5)
+            succ = np.nonzero(nominal[a])[0]
+            want_choice = succ[np.argmin(np.asarray(want)[succ])] if succ.size else -1
+            assert choice[trial, i] == want_choice, (trial, i, graph.names[a])
             if o == asm.graph.CONTINUE:
                 assert b == a
             elif o == asm.graph.SWITCH:
                 assert nominal[a, b], (graph.names[a], graph.names[b])
+                assert b == choice[trial, i]  # the switch takes the step's Eq. (5.11) choice
                 visited.add((graph.names[a], graph.names[b]))
+                if a == lift:
+                    lift_choices.append((trial, graph.names[b]))
             elif o == asm.graph.RECOVER:
                 assert recovery[a, b], (graph.names[a], graph.names[b])
                 visited.add((graph.names[a], graph.names[b]))
@@ -341,7 +379,7 @@ def test_graph_decisions_only_take_graph_edges():
                     assert not recovery[a].any()
                 end = (graph.names[a], asm.graph.OUTCOMES[o])
         ends.append(end)
-    # Without bursts: free cap -> removed; held then free -> recovered, removed; held twice ->
+    # Without bursts: free cap -> removed; held then free -> regrasp, removed; held twice ->
     # halt at the second lift test.
     assert ends[0] == ("remove", "done")
     assert ends[1] == ("remove", "done")
@@ -349,6 +387,112 @@ def test_graph_decisions_only_take_graph_edges():
     # A predicted failure in a skill without a recovery edge halts there.
     assert ends[3:] == [("grasp", "halt"), ("twist", "halt"), ("regrasp", "halt")]
     assert visited == set(graph.edges) | set(graph.recovery_edges)
+    # The first lift test chose by the cap: remove when free, regrasp when held.
+    assert lift_choices == [(0, "remove"), (1, "regrasp"), (2, "regrasp"), (5, "regrasp")]
+
+
+def test_teacher_names_the_branch_successor():
+    """In training the teacher's label picks the branch point's successor, whatever Eq. (5.11)
+    says: regrasp when the cap is held, remove when free; elsewhere it replaces the detector."""
+    masks = cap.build_graph().masks()
+    n_steps = jnp.asarray([4] * 8, jnp.int32)
+    stats = _random_stats(jax.random.PRNGKey(0), 4, cap.N_FEATURES)
+    stats0 = jax.tree.map(lambda a: a[0], stats)
+    teacher = cap.teacher_flags()
+    lift, lift_again = cap.SKILLS.index("lift"), cap.SKILLS.index("lift_again")
+
+    @jax.jit
+    def decide(x, node, held):
+        g = cap.graph_decision(
+            CONFIG,
+            masks,
+            stats,
+            n_steps,
+            asm.init_detector(stats0),
+            asm.init_graph_state(node),
+            x,
+            jnp.int32(node),
+            jnp.int32(3),
+            teacher,
+            held,
+        )
+        return g.node, g.decision.outcome, g.choice
+
+    x_free, x_held = jnp.ones(cap.N_FEATURES), jnp.full(cap.N_FEATURES, 4.0)
+    # The teacher overrides the likelihood: a sample that looks held but the cap came up.
+    node, out, choice = decide(x_held, lift, jnp.asarray(False))
+    assert int(node) == cap.SKILLS.index("remove") and int(out) == asm.graph.SWITCH
+    assert int(choice) == cap.SKILLS.index("regrasp")  # what Eq. (5.11) alone would take
+    node, out, _ = decide(x_free, lift, jnp.asarray(True))
+    assert int(node) == cap.SKILLS.index("regrasp") and int(out) == asm.graph.SWITCH
+    # At the second lift test the teacher's label is a failure: halt (no recovery edge).
+    node, out, _ = decide(x_free, lift_again, jnp.asarray(True))
+    assert int(node) == cap.HOLD and int(out) == asm.graph.HALT
+    node, out, _ = decide(x_free, lift_again, jnp.asarray(False))
+    assert int(node) == cap.SKILLS.index("remove") and int(out) == asm.graph.SWITCH
+
+
+def test_force_reference_tracks_the_asm_expectation(task):
+    """Fig. 5.11 set points: during the twist the wrist wrench set point is the twist ASM's mean
+    contact wrench rotated hand -> world, the knuckle set point its mean knuckle torques;
+    elsewhere (the lift) the wrench set point is the measurement (no error)."""
+    model = task.model
+    t_max = int(np.max(np.asarray(model.tables.n_steps)))
+    rng = np.random.default_rng(0)
+    mean = rng.normal(size=(cap.N_ASM, t_max, cap.N_FEATURES)).astype(np.float32)
+    stats = asm.SensorStatistics(*[None] * len(asm.SensorStatistics._fields))._replace(
+        mean=jnp.asarray(mean)
+    )
+    angle = 0.7
+    rot = np.array(
+        [[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]]
+    ) @ np.diag([1.0, -1.0, -1.0])
+    measured = jnp.asarray(rng.normal(size=6), jnp.float32)
+    twist, lift = cap.SKILLS.index("twist_again"), cap.SKILLS.index("lift")
+    t = 37
+    on, wrench, knuckle = cap.force_reference(model, stats, twist, t, jnp.asarray(rot), measured)
+    w = mean[cap.ASM_OF[twist], t, 3:9]
+    np.testing.assert_allclose(wrench, np.concatenate([rot @ w[:3], rot @ w[3:]]), atol=1e-5)
+    np.testing.assert_allclose(knuckle, mean[cap.ASM_OF[twist], t, 9:12])
+    assert float(on) == 1.0
+    on, wrench, _ = cap.force_reference(model, stats, lift, t, jnp.asarray(rot), measured)
+    assert float(on) == 0.0
+    np.testing.assert_array_equal(wrench, measured)
+
+
+def test_perturbation_profile_moves_the_bottle_during_the_first_twist(task):
+    config = CONFIG
+    spec = task.model.spec
+    n = cap.skill_steps(config, config.controller().dt(spec))
+    s = cap.perturbation_profile(config, spec)
+    a, b = config.perturb_window
+    start, end = n[0] + a * n[1], n[0] + b * n[1]
+    k = np.arange(s.size)
+    assert s.size == cap.horizon(config, spec)
+    assert np.all(s[k <= start] == 0.0) and np.all(s[k >= end] == 1.0)
+    assert np.all(np.diff(s) >= 0.0) and n[0] < start < end < n[0] + n[1]
+
+
+def test_bottle_servos_carry_the_cap_and_the_thread_still_holds(scene):
+    """Native MuJoCo: moving the servos' targets moves the bottle, the cap with it, and the cap
+    (at 60 deg, under the ridge) still does not come off when pulled up."""
+    spec, mj = scene
+    d = mujoco.MjData(mj)
+    mujoco.mj_resetDataKeyframe(mj, d, spec.home_key)
+    d.qpos[mj.joint("cap_hinge").qposadr[0]] = np.deg2rad(60.0)
+    mujoco.mj_forward(mj, d)
+    cap0 = d.site_xpos[mj.site("cap").id].copy()
+    q_home = d.qpos[np.asarray(spec.arm_qpos)].copy()
+    slide = mj.joint("cap_slide")
+    for _ in range(500):
+        _hold_arm(spec, mj, d, q_home)
+        d.ctrl[mj.actuator("bottle_x").id] = 0.02
+        d.ctrl[mj.actuator("bottle_y").id] = -0.01
+        d.qfrc_applied[slide.dofadr[0]] += 3.0
+        mujoco.mj_step(mj, d)
+    moved = d.site_xpos[mj.site("cap").id] - cap0
+    np.testing.assert_allclose(moved[:2], [0.02, -0.01], atol=1.5e-3)
+    assert float(d.qpos[slide.qposadr[0]]) < 0.003
 
 
 # --- outcome and cost on synthetic plans -------------------------------------------------------
@@ -381,10 +525,12 @@ def _synthetic_trace(path, ends, final_height, angle_deg, lengths=4, nan_score=F
         np.asarray(out, np.int32),
         np.zeros(n, bool),
         scores,
+        np.full(n, -1, np.int32),
     )
     height = np.zeros(n, np.float32)
     height[-1] = final_height
-    world = cap.CapWorld(height, np.full(n, np.deg2rad(angle_deg), np.float32))
+    angle = np.full(n, np.deg2rad(angle_deg), np.float32)
+    world = cap.CapWorld(height, angle, np.zeros((n, 3), np.float32))
     sensors = cap.CapSensors(
         np.zeros((n, cap.N_FEATURES), np.float32), np.zeros((n, 3), np.float32)
     )
@@ -452,6 +598,7 @@ def test_config_rejects_bad_values():
         dict(rule=(1.5, 3, 5)),
         dict(mass_range=(0.0, 1.0)),
         dict(friction_range=(1.2, 0.8)),
+        dict(perturb_range=(0.03, 0.01)),
     ):
         with pytest.raises(ValueError):
             dataclasses.replace(CONFIG, **bad)
