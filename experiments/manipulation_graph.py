@@ -34,24 +34,26 @@ margin of the right successor at the switch); ``success_rate_perturbed`` with
 ``perturbation_cm``; plus the confusion of branch decisions, recoveries used, halts, false alarms
 in other skills, diverged trials and the release angle.
 
-Measured (2-core CPU, seed 0, quick mode: 24 training trials per round, 24 test and 24 perturbed
-trials; 193 s wall, 128 s CPU, on a CPU shared with two other runs; compile 32 s, each batch of 24
-about 31-39 s): ``success_rate`` 1.0 and ``branch_accuracy`` 40/40, by decision type 24/24 Eq.
-(5.11) successor choices at the first lift test (16 held caps to regrasp, 8 free ones to remove)
-and 16/16 failure predictions at the second (8 free caps on to remove, the 8 stuck ones halted);
-the per-step Eq. (5.11) choice was already right on 78 % of the first lift test's steps and stayed
-right from 0.13 s (mean; max 0.22 s) of its 0.6 s, with an NLL margin of at least 248 at the
-switch; no invalid edge, no false halt. Perturbed (bottle moved 1.5-2.9 cm, mean 2.2, during the
-first twist): ``success_rate_perturbed`` 1.0 (n = 24), 40/40 branch decisions (24/24 choices, 16/16
-failure predictions). Not shown by this test: that the force loops are what carries the
-perturbation. The same 24 perturbed trials with ``force_gain`` 0 (position control and tracking
-only; a side run, not in the metrics) also all succeeded, and their largest twist-feature
-deviations were smaller (median over trials of the largest |z|: wrist F_x 1.6 and T_y 1.7 against
-7.4 and 6.9 with force control, probably because its set points mix the position-controlled round 1
-with the force-controlled round 2); what carries it is the tracking of the bottle. Before this
-graph (one nominal successor per node, recovery edge from lift, position control, fixed bottle):
-quick mode 1.0 and 40/40, about 108 s; full mode (60 training trials per round, 90 test trials, 550
-s) 1.0 and 150/150. Full mode has not been rerun.
+Measured (2-core CPU shared with other runs, seed 0, quick mode: 24 training trials per round, 24
+test and 24 perturbed trials; 119 s wall with a warm compilation cache (compile 9 s; cold it took
+25-32 s, 193 s wall under heavier load), each batch of 24 about 18-35 s): ``success_rate`` 1.0 and
+``branch_accuracy`` 40/40, by decision type 24/24 Eq. (5.11) successor choices at the first lift
+test (16 held caps to regrasp, 8 free ones to remove) and 16/16 failure predictions at the second
+(8 free caps on to remove, the 8 stuck ones halted, 0.35 s into the lift); the per-step Eq. (5.11)
+choice was already right on 78 % of the first lift test's steps and stayed right from 0.13 s (mean;
+max 0.22 s) of its 0.6 s, with an NLL margin of at least 256 at the switch; no invalid edge, no
+false halt. Perturbed (bottle moved 1.5-2.9 cm, mean 2.2, during the first twist):
+``success_rate_perturbed`` 1.0 (n = 24), 40/40 branch decisions (24/24 choices, 16/16 failure
+predictions); the largest wrench deviations in the first twist (median over trials of max |z|) rose
+from F_y 0.39, F_x 1.05 to 1.16 and 1.56, every |z| below 2.4 (the detector's z_c is 5.7). A side
+run, not in the metrics (same program and statistics, the same 24 perturbed trials, ``force_gain``
+0: tracking and position control only): also 24/24, with larger deviations (F_y 2.3, T_x 2.3, T_y
+1.7 against 1.2, 0.7, 1.4 with the force loops), so the loops reduce the perturbation's wrench but
+are not what decides success here; the tracking of the bottle does. With the force loops on from
+the twist's first step they tracked the closing impulse and raised F_x to |z| 7.4 (hence
+``force_window`` from 0.1 s). Before this graph (one nominal successor per node, a recovery edge
+from lift, position control, a fixed bottle): quick mode 1.0 and 40/40, about 108 s; full mode (60
+training trials per round, 90 test trials, 550 s) 1.0 and 150/150. Full mode has not been rerun.
 """
 
 from __future__ import annotations
@@ -223,6 +225,11 @@ def main(argv=None):
             if t["halted_in"]
         },
         "perturbed_invalid_edges": int(invalid_p),
+        # median over trials of the largest |z| of each wrench feature in the first twist
+        "twist_wrench_max_z": {
+            "test": twist_wrench_z(config, stats, trace),
+            "perturbed": twist_wrench_z(config, stats, trace_p),
+        },
         "perturbed_diverged_trials": int(sum(t["diverged"] for t in trials_p)),
         "perturb_run_s": t_pert,
         "trials_perturbed": trials_p,
@@ -265,8 +272,54 @@ def main(argv=None):
         "decisions": decisions,
     }
     figures(args, config, model, trace, trials, decisions, edges, stats)
+    perturbation_figure(args, config, model, trace, trace_p)
     render_branch(args, task, trace, trials)
     write_metrics(args.dir, metrics)
+
+
+def perturbation_figure(args, config, model, trace, trace_p):
+    """Fig. 5.22 in numbers: the bottle's displacement, the wrist force and the hand's offset
+    from the cap over grasp, first twist and first lift, perturbed trials against the test's."""
+    plt = pyplot()
+    dt = config.controller().dt(model.spec)
+    n = cap.skill_steps(config, dt)
+    end = n[0] + n[1] + n[2]
+    t = np.arange(end) * dt
+    labels = cap.feature_labels()
+    j_f, j_p = labels.index("F_x"), labels.index("tool_pos_x")
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4))
+    for tr, color, name in ((trace, "0.6", "not perturbed"), (trace_p, "tab:red", "perturbed")):
+        shift = 100 * np.linalg.norm(tr.world.bottle_shift[:, :end], axis=-1)
+        force = np.linalg.norm(tr.sensors.features[:, :end, j_f : j_f + 3], axis=-1)
+        offset = 1000 * np.linalg.norm(tr.sensors.features[:, :end, j_p : j_p + 2], axis=-1)
+        for k, y in enumerate((shift, force, offset)):
+            axes[k].plot(t, y.T, color=color, lw=0.6, alpha=0.6)
+            axes[k].plot([], [], color=color, label=name)
+    for ax in axes:
+        for x in (n[0] * dt, (n[0] + n[1]) * dt):
+            ax.axvline(x, color="k", lw=0.6, ls="--")
+    axes[0].set(title="bottle displacement [cm]", xlabel="t [s] (dashed: twist)")
+    axes[1].set(title="wrist contact force |F| [N]", xlabel="t [s]", ylim=(0, 40))
+    axes[2].set(title="grasp site to cap, horizontal [mm]", xlabel="t [s]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Fig. 5.22: the bottle moved during the twist (grasp, twist, first lift test)")
+    save_figure(fig, args.dir, "perturbation.png")
+
+
+def twist_wrench_z(config, stats, trace):
+    """Median over trials of the largest |z| of each wrist-wrench feature (F_x .. T_z) in the
+    first twist, against the twist ASM's statistics: how far the perturbation pushed them."""
+    twist = SKILLS.index("twist")
+    k = cap.ASM_OF[twist]
+    labels = cap.feature_labels()
+    z = []
+    for b in range(trace.plan.node.shape[0]):
+        seg = next(s for s in cap.executions(trace.plan, b) if s[0] == twist)
+        _, start, length, _ = seg
+        x = trace.sensors.features[b, start : start + length, 3:9]
+        mu, sd = (np.asarray(a[k, :length, 3:9]) for a in (stats.mean, stats.std))
+        z.append(np.max(np.abs(x - mu) / sd, axis=0))
+    return dict(zip(labels[3:9], np.round(np.median(z, axis=0), 2).tolist()))
 
 
 def by_decision_type(decisions):

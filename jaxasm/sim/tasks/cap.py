@@ -59,6 +59,8 @@ knuckle sensor does not see, and the fingers wrapped round the knob).
 Force control during the twists (``force_reference``, Fig. 5.11 and Sec. 5.5.4: "the forces and
 torques experienced at the wrists are being controlled, so are the finger torques ... The
 desired control input has been acquired from past experiences"): the twist's ``force_window``
+(from 0.1 s into the twist: modelling choice, the first steps carry the impulse of the grasp's
+closing fingers, 15-37 N along the hand's x, which the loop made worse when it tracked it)
 switches on the wrist force PI of Eq. (5.8) (summed with the position law as Eq. 5.9) towards
 the twist ASM's mean contact wrench at the current step (hand frame, rotated into the world) and
 sets the knuckle-torque set points of Eq. (5.10) to its mean knuckle torques (about 0.005-0.015
@@ -357,7 +359,7 @@ def skill_defs(config: CapConfig) -> tuple[SkillDef, ...]:
             turn=twist,
             turn_window=(0.05, 0.9),
             torque_window=(0.0, 1.01),
-            force_window=(0.0, 1.01),
+            force_window=(0.1, 1.01),
         ),
         SkillDef("lift", t_lift, delta=(0.0, 0.0, config.lift_height), torque_window=(0.0, 1.01)),
         SkillDef(

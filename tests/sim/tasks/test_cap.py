@@ -6,7 +6,12 @@
   under the thread ridge and comes off once it has been turned past the ridge's end; it cannot
   be turned back past its seat;
 * the per-step graph decision (``graph_decision``, the function the rollout calls) only ever
-  moves along edges of the manipulation graph, over random feature streams;
+  moves along edges of the manipulation graph, over random feature streams, and its Eq. (5.11)
+  scores and per-step successor choice (lift: remove or regrasp) agree with an independent NumPy
+  computation; the teacher names the branch point's successor in training;
+* the force loops' set points during the twist (the ASM's mean wrench rotated into the world,
+  its knuckle torques); the perturbation profile; the bottle's servos carry the cap (native and
+  MJX) and the thread still holds it;
 * the branch signal: a native-MuJoCo lift test (joint-space PD, no MJX compile) gives a wrist
   force that separates a free cap from a held one on a few trials;
 * the skill tables generalise each DMP exactly (Eq. 3.5 is affine in x0 and g) against a rollout
@@ -26,7 +31,7 @@ import pytest
 from protocol_testing import check_protocol
 
 from jaxasm import asm, dmp
-from jaxasm.sim import tasks
+from jaxasm.sim import _mjx, control, tasks
 from jaxasm.sim.scene import load_scene
 from jaxasm.sim.tasks import cap
 
@@ -471,6 +476,31 @@ def test_perturbation_profile_moves_the_bottle_during_the_first_twist(task):
     assert s.size == cap.horizon(config, spec)
     assert np.all(s[k <= start] == 0.0) and np.all(s[k >= end] == 1.0)
     assert np.all(np.diff(s) >= 0.0) and n[0] < start < end < n[0] + n[1]
+
+
+def test_mjx_bottle_servos_carry_the_cap(task):
+    """In MJX too the servos move the bottle and the cap with it (a mocap bottle did not: MJX
+    left its child, the cap, in place), and the cap stays seated (no pull)."""
+    model, mj = task.model, task.mj_model
+    state = cap.initial_states(task.config, model, mj, np.deg2rad([60.0]))
+    data = jax.tree.map(lambda a: a[0], state.data)
+    act = np.asarray(model.ids.bottle_act)
+    ctrl = data.ctrl.at[act].set(jnp.asarray([-0.015, 0.02]))
+    q_arm = data.qpos[np.asarray(model.spec.arm_qpos)]
+
+    @jax.jit
+    def run(d):
+        def body(d, _):
+            u = control.posture_ctrl(model.spec, model.mjx, d, ctrl, q_arm)
+            return _mjx.step(model.mjx, d.replace(ctrl=u)), None
+
+        return jax.lax.scan(body, d, None, length=150)[0]
+
+    end = run(data)
+    moved = np.asarray(end.site_xpos[model.ids.cap_site] - data.site_xpos[model.ids.cap_site])
+    np.testing.assert_allclose(moved[:2], [-0.015, 0.02], atol=1.5e-3)
+    np.testing.assert_allclose(end.qpos[np.asarray(model.ids.bottle_qpos)], moved[:2], atol=1e-4)
+    assert abs(float(end.qpos[model.ids.slide_qpos])) < 2e-3
 
 
 def test_bottle_servos_carry_the_cap_and_the_thread_still_holds(scene):
