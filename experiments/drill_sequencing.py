@@ -34,19 +34,27 @@ sensor DMP from its stored start would make), timings.
 Results (2-core CPU, seed 0, quick): sequencing 0.80 vs default 0.15 of 40 trials each; per location
 (sequencing, 6 static trials each, 10 moved): nominal 0.83, left 0.67, right 1.0, far 1.0, near
 0.83, moved 0.6 (default: nominal 1.0, every other 0); first-decision accuracy likelihood 0.93,
-distance 0.69 (80 decisions); mean task cost 3.4e3 vs 1.5e4; acquisition success 0.93; wall 163 s
-with the compile cache warm (5 batched runs of 19-32 s on the shared CPU). Before the back-off skill
-and the knuckle rows (6 skills, 20 trials per mode): 0.60 vs 0.15, near 0 in every mode. Not
-reached: 0.9 (the issue's target). The remaining failures are the side contacts (L1, L2 and the
-drills moved there). A lateral sweep (seed 1 library, static, yaw 0, 10 offsets per side from 5.8 to
-7.5 cm): with the forced plan the drill tips in the reach where the handle overlaps fingers 1/2 (L1)
-by more than ~1 cm (offset <= 6.2 cm; finger 3, L2: <= 6.0 cm) and the re-grasp succeeds at 7 of the
-8 larger left and 7 of the 8 larger right offsets; online sequencing succeeds at 4 right offsets
-(6.0-6.6 cm) and no left one: at 6.4-6.7 cm it re-grasps a second time after the re-grasp, at
-6.9-7.1 cm (both sides) the weak side contact scores closer to close than to the re-grasp under Eq.
-(5.11) (close's signature is broad: its palm std is 0.9 N, so a missing palm contact costs little),
-beyond 7.3 cm nothing is touched and it approaches. Moving L1/L2 to 6.75/-6.6 cm (seed 1) lowered
-the rate (0.53 vs 0.75), and so did lateral compliance in the reach (1 and 2 mm/N: 0.58, 0.43). Full
+distance 0.69 (80 decisions); mean task cost 3.4e3 vs 1.5e4; acquisition success 0.93; wall 147 s
+with the compile cache warm (5 batched runs of 20-30 s on the shared CPU). Before the back-off skill
+and the knuckle rows (6 skills, 20 trials per mode): 0.60 vs 0.15, near 0 in every mode. Tuning
+seeds (the same protocol): seed 1 0.75 vs 0.15, seed 2 1.0 vs 0.10.
+
+Not reached: 0.9 on seed 0. The failures left are physical limits of fixed-travel skills on this
+tippy drill (1.5 kg; static estimate: it tips at ~4-5 N pushed at the handle, slides at ~12 N) and
+weak contacts. Sweeps (seed 1 library, static, yaw 0, online sequencing unless said): (a) sideways,
+10 offsets per side from 5.8 to 7.5 cm: where the handle overlaps fingers 1/2 by more than ~1 cm
+(offset <= 6.2 cm; finger 3: <= 6.0 cm) the reach tips the drill before any decision, with the
+forced plan as well; from 6.9 cm on the side contact is too weak for Eq. (5.11) to tell it from the
+aligned hand (close's initial signature is broad, palm std 0.9 N, so a missing palm contact costs
+little) and it closes on nothing; successes at 6.4 and 6.7 cm (left), 6.4 and 6.6 cm (right). (b)
+Along the approach, 10 offsets from -3 to +1 cm: the nominal plan forced (reach, close, press)
+presses the trigger beyond 5 mm only from -0.3 cm on (4.3 mm at -0.8 cm), so the nominal noise of
++-5 mm already holds placements it cannot switch on; online, the back-off is chosen from -0.8 to -3
+cm (one miss at -2.1 cm) and succeeds at 4 of 5 of them, and from +0.6 cm on no contact is felt and
+it approaches 5 cm and fails. A deeper press (1.5 or 2 cm) tips the nominal drill in the
+acquisition; lateral compliance in the reach (1 and 2 mm/N, seed 1: 0.58, 0.43) and moving L1/L2 to
+6.75/-6.6 cm (0.53) lowered the rate. Not tried: the wrist force PI of Fig. 5.11 (Eq. 5.8,
+``ControllerConfig.force``) pressing to the expected force instead of a fixed press travel. Full
 mode not rerun since these changes.
 """
 

@@ -61,7 +61,14 @@ Online selection (Sec. 5.4.4): from ``start_progress`` (90 %) of the current mov
 signature of every valid successor (``jaxasm.asm.sequencing``); the switch happens after
 ``n_agree`` (10) identical selections in a row. Both selectors (likelihood and distance) run in
 every trial; the mode decides which one acts, the other is recorded (selection accuracy of both
-criteria). The default sequence is reach -> close -> press, each to the end of its movement.
+criteria). The default sequence is reach -> close -> press, each to the end of its movement. The
+valid successors (``skill_graph``): after the reach every correction and close; after a
+correction along one axis (sideways re-grasp; approach further or back off) the corrections
+along the other axis and close; after close only press (modelling choice: the locations and the
+moved drills are misplaced along one axis. With a second sideways re-grasp allowed, the drills
+at 6.4-6.7 cm that the reach had pushed ~1 cm further out were re-grasped twice, in a seed-1
+lateral sweep 0 of 3 succeeded, without it 2 of 3; on seeds 0 and 1 the evaluation rate did not
+change, 0.80 and 0.75).
 
 At a switch (Sec. 3.4 / 5.4.2) the next movement DMP starts from the current (feedback-adapted)
 desired position and velocity (``dmp.continue_state``) and its sensor DMP from the current
@@ -1047,10 +1054,18 @@ def demo_paths(config: DrillConfig) -> tuple[np.ndarray, ...]:
 
 
 def skill_graph() -> tuple[np.ndarray, np.ndarray]:
-    """successors [K, K] bool and default successor [K] int32 (-1: terminal)."""
+    """successors [K, K] bool and default successor [K] int32 (-1: terminal).
+
+    The reach may be followed by every corrective skill and close; a correction along one axis
+    by the corrections along the other axis and close (one correction per axis: the locations,
+    and the drills moved there, are misplaced along one axis, so a second sideways re-grasp
+    would need a drill 13 cm off; modelling choice, see the module docstring)."""
     succ = np.zeros((N_SKILLS, N_SKILLS), bool)
-    for k in (REACH, LEFT, RIGHT, APPROACH, BACK):
-        succ[k, [LEFT, RIGHT, APPROACH, BACK, CLOSE]] = True
+    succ[REACH, [LEFT, RIGHT, APPROACH, BACK, CLOSE]] = True
+    for k in (LEFT, RIGHT):
+        succ[k, [APPROACH, BACK, CLOSE]] = True
+    for k in (APPROACH, BACK):
+        succ[k, [LEFT, RIGHT, CLOSE]] = True
     succ[CLOSE, PRESS] = True
     default = np.array([CLOSE, CLOSE, CLOSE, CLOSE, CLOSE, PRESS, -1], np.int32)
     return succ, default

@@ -268,13 +268,21 @@ def test_feedback_adapts_position_and_fingers_eq_5_4():
 
 
 def test_back_off_is_the_correction_of_the_near_drill():
-    """The near drill's plan and first decision are the back-off, demonstrated there; every
-    reach-like skill may be followed by it, and it is followed by close by default."""
+    """The near drill's plan and first decision are the back-off, demonstrated there. The skill
+    graph: the reach may be followed by every correction and close, a correction along one axis
+    by the corrections along the other axis and close, close by press; close by default."""
     assert drill.PLANS[4] == (drill.REACH, drill.BACK, drill.CLOSE, drill.PRESS)
     assert drill.FIRST_DECISION[4] == drill.BACK and drill.DEMO_LOCATION[drill.BACK] == 4
     succ, default = drill.skill_graph()
-    for k in (drill.REACH, drill.LEFT, drill.RIGHT, drill.APPROACH, drill.BACK):
-        assert succ[k, drill.BACK] and default[k] == drill.CLOSE
+    sideways, along = [drill.LEFT, drill.RIGHT], [drill.APPROACH, drill.BACK]
+    assert succ[drill.REACH].tolist() == [False, True, True, True, True, True, False]
+    for k in sideways + along:
+        other = along if k in sideways else sideways
+        assert np.flatnonzero(succ[k]).tolist() == sorted(other + [drill.CLOSE])
+    for k in (drill.REACH, *sideways, *along):
+        assert default[k] == drill.CLOSE
+    assert np.flatnonzero(succ[drill.CLOSE]).tolist() == [drill.PRESS]
+    assert default[drill.CLOSE] == drill.PRESS and default[drill.PRESS] == -1
     back = drill.demo_paths(drill.DrillConfig())[drill.BACK]
     np.testing.assert_allclose(back[-1], [0.0, 0.0, -0.02], atol=1e-12)
 
