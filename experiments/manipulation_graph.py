@@ -53,7 +53,12 @@ are not what decides success here; the tracking of the bottle does. With the for
 the twist's first step they tracked the closing impulse and raised F_x to |z| 7.4 (hence
 ``force_window`` from 0.1 s). Before this graph (one nominal successor per node, a recovery edge
 from lift, position control, a fixed bottle): quick mode 1.0 and 40/40, about 108 s; full mode (60
-training trials per round, 90 test trials, 550 s) 1.0 and 150/150. Full mode has not been rerun.
+training trials per round, 90 test trials, 550 s) 1.0 and 150/150. Full mode now (60 training
+trials per round, 90 test and 90 perturbed trials, seed 0, 533 s wall on the shared CPU):
+``success_rate`` 1.0 and 150/150 (90/90 choices, 60/60 failure predictions), the per-step choice
+right on 79 % of the first lift test's steps and settled after 0.12 s (max 0.22 s), NLL margin at
+least 274; ``success_rate_perturbed`` 1.0 (n = 90, bottle moved 1.5-3.0 cm), 150/150; no invalid
+edge, no false halt.
 """
 
 from __future__ import annotations
@@ -416,7 +421,7 @@ def figures(args, config, model, trace, trials, decisions, edges, stats):
     for ax, j in zip(axes[:-1], show):
         mu = np.asarray(stats.mean[cap.ASM_OF[lift], : len(t_axis), j])
         sd = np.asarray(stats.std[cap.ASM_OF[lift], : len(t_axis), j])
-        band = dict(color="gray", alpha=0.3, label="train mean +- z_c sigma")
+        band = dict(color="gray", alpha=0.3, label="lift: train mean +- z_c sigma")
         ax.fill_between(t_axis, mu - zc * sd, mu + zc * sd, **band)
         ax.plot(t_axis, mu, "k-", lw=1)
         for d in decisions:
@@ -452,7 +457,10 @@ def figures(args, config, model, trace, trials, decisions, edges, stats):
         title="Eq. (5.11): NLL(regrasp) - NLL(remove)\n(> 0: remove chosen)",
         xlabel="t in lift test [s]",
     )
-    fig.suptitle("signals at the branch point (lift test), test trials")
+    fig.suptitle(
+        "signals at the lift tests, test trials (band: the first lift test's statistics, both "
+        "outcomes; x: failure predicted at the second, with its own statistics)"
+    )
     save_figure(fig, args.dir, "branch_signals.png")
 
 
