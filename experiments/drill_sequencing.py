@@ -53,9 +53,11 @@ presses the trigger beyond 5 mm only from -0.3 cm on (4.3 mm at -0.8 cm), so the
 cm (one miss at -2.1 cm) and succeeds at 4 of 5 of them, and from +0.6 cm on no contact is felt and
 it approaches 5 cm and fails. A deeper press (1.5 or 2 cm) tips the nominal drill in the
 acquisition; lateral compliance in the reach (1 and 2 mm/N, seed 1: 0.58, 0.43) and moving L1/L2 to
-6.75/-6.6 cm (0.53) lowered the rate. Not tried: the wrist force PI of Fig. 5.11 (Eq. 5.8,
-``ControllerConfig.force``) pressing to the expected force instead of a fixed press travel. Full
-mode not rerun since these changes.
+6.75/-6.6 cm (0.53) lowered the rate. Tried without gain: the wrist force PI of Fig. 5.11 (Eq. 5.8,
+``ControllerConfig.force``) in the press, towards the predicted wrench (gain 1 or 0.5): seeds 1 and
+2 unchanged (0.75, 1.0), and the forced nominal plan still fails from -0.8 cm on: the nearer drills
+fail because the reach tilts them back (0.05-0.22 rad), not for want of press force. Full mode not
+rerun since these changes.
 """
 
 from __future__ import annotations
