@@ -51,17 +51,17 @@ run, not in the metrics (same program and statistics, the same 24 perturbed tria
 1.7 against 1.2, 0.7, 1.4 with the force loops), so the loops reduce the perturbation's wrench but
 are not what decides success here; the tracking of the bottle does. The same side run at 2x and 3x
 the displacement (3-6 and 4.5-9 cm, in the same 0.4 s): 24/24 with and without the loops, the
-deviations without them F_y 4.3 and 6.4, T_x 4.2 and 6.0 (median of max |z|; z_c 5.7, the
-detector's 3-of-5 rule never fired), with them F_y 2.2 and 3.2, T_x 0.9 and 1.2. With the force
-loops on from the twist's first step they tracked the closing impulse and raised F_x to |z| 7.4
-(hence ``force_window`` from 0.1 s). Before this graph (one nominal successor per node, a recovery
-edge from lift, position control, a fixed bottle): quick mode 1.0 and 40/40, about 108 s; full mode
-(60 training trials per round, 90 test trials, 550 s) 1.0 and 150/150. Full mode now (60 training
-trials per round, 90 test and 90 perturbed trials, seed 0, 533 s wall on the shared CPU):
-``success_rate`` 1.0 and 150/150 (90/90 choices, 60/60 failure predictions), the per-step choice
-right on 79 % of the first lift test's steps and settled after 0.12 s (max 0.22 s), NLL margin at
-least 274; ``success_rate_perturbed`` 1.0 (n = 90, bottle moved 1.5-3.0 cm), 150/150; no invalid
-edge, no false halt.
+deviations without them F_y 4.3 and 6.4, T_x 4.2 and 6.0 (median of max |z|; z_c 5.7, the detector
+needs more than 5 signals out for 3 steps, which never happened), with them F_y 2.2 and 3.2, T_x
+0.9 and 1.2. With the force loops on from the twist's first step they tracked the closing impulse
+and raised F_x to |z| 7.4 (hence ``force_window`` from 0.1 s). Before this graph (one nominal
+successor per node, a recovery edge from lift, position control, a fixed bottle): quick mode 1.0
+and 40/40, about 108 s; full mode (60 training trials per round, 90 test trials, 550 s) 1.0 and
+150/150. Full mode now (60 training trials per round, 90 test and 90 perturbed trials, seed 0, 533
+s wall on the shared CPU): ``success_rate`` 1.0 and 150/150 (90/90 choices, 60/60 failure
+predictions), the per-step choice right on 79 % of the first lift test's steps and settled after
+0.12 s (max 0.22 s), NLL margin at least 274; ``success_rate_perturbed`` 1.0 (n = 90, bottle moved
+1.5-3.0 cm), 150/150; no invalid edge, no false halt.
 """
 
 from __future__ import annotations
