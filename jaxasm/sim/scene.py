@@ -7,7 +7,8 @@ be randomised and vmapped (``randomize``).
 
 Scenes (``SCENES``), thesis sections in brackets:
     ``flashlight``  arm + hand (finger mounts widened), upright cylinder to grasp under pose
-                    uncertainty (5.3.6)
+                    uncertainty (5.3.6, Fig. 5.6)
+    ``cup``         the flashlight scene with a wide cup in its place (5.3.6, Fig. 5.7)
     ``drill``       arm + hand, drill with a spring-loaded trigger (5.4.5)
     ``pool``        arm + hand holding a cue, cue ball on a tilted table, scan line (4.3.5)
     ``box``         two task-frame chopstick grippers and a box to flip (4.3.6)
@@ -71,6 +72,10 @@ SCENES: dict[str, SceneInfo] = {
         ("flashlight",),
         pos_noise=0.04,
         finger_mount=FLASHLIGHT_FINGER_MOUNT,
+    ),
+    # Fig. 5.7: a side grasp of a misplaced cup, the flashlight scene's hand and home pose.
+    "cup": SceneInfo(
+        "cup_scene.xml", ("cup",), pos_noise=0.04, finger_mount=FLASHLIGHT_FINGER_MOUNT
     ),
     "drill": SceneInfo("drill_scene.xml", ("drill",), pos_noise=0.02, yaw_noise=0.1),
     # The apparatus returns the ball to the same place; the ball rests against a stop.

@@ -29,6 +29,7 @@ N_STEPS, N_SUB, CLOSE_AT = 300, 2, 175
 TORQUE_DES = np.array([0.1, 0.1, 0.2], np.float32)  # finger 3 balances fingers 1 and 2
 FINGER_TARGET = 0.3  # rad, a little past the contact at ~0.1 rad: the torque PI sets the squeeze
 GRASP_OFFSET = 0.065  # grasp site this far before the flashlight's axis: distal links around it
+NEARER = 0.20  # m, the flashlight moved towards the robot from its nominal pose
 
 
 def pull_to_object(sensors, pos, vel, phase, gain):
@@ -45,6 +46,9 @@ def grasps(scene_loader):
     rcfg = sim.RolloutConfig(dmp=cfg, n_steps=N_STEPS, n_substeps=N_SUB, coupling=pull_to_object)
     d = mujoco.MjData(mj_model)  # the home state (sim.reset is tested in test_env.py)
     mujoco.mj_resetDataKeyframe(mj_model, d, spec.home_key)
+    # The flashlight 20 cm nearer than the scene's nominal pose (33 cm ahead, for the grid of
+    # Fig. 5.6): 13 cm before the pre-grasp, the short reach this test was built around.
+    d.qpos[spec.object_qpos[0]] -= NEARER
     mujoco.mj_forward(mj_model, d)
     state0 = sim.SimState(mjx.put_data(mj_model, d), jnp.zeros((), bool))
     start = np.asarray(state0.data.site_xpos[spec.grasp_site])

@@ -1,7 +1,8 @@
 """Task ``"grasp"``: force-adaptive grasping of the upright flashlight under pose uncertainty.
 
-Thesis Sec. 5.3.5-5.3.6, Eq. (5.4)-(5.5) (with Eq. 5.3, 5.6-5.10), Fig. 5.5-5.6. The procedure
-of Fig. 5.5 in the flashlight scene (``models/flashlight_scene.xml``):
+Thesis Sec. 5.3.5-5.3.6, Eq. (5.4)-(5.5) (with Eq. 5.3, 5.6-5.10), Fig. 5.5-5.7. The procedure
+of Fig. 5.5 in the flashlight scene (``models/flashlight_scene.xml``; ``cup_config`` runs it on
+the cup of Fig. 5.7, ``models/cup_scene.xml``):
 
 1. **learn** (``demonstration``): one grasp skill from a synthetic minimum-jerk demonstration:
    a Cartesian position DMP (grasp site, Eq. 3.5) and a quaternion DMP (hand orientation,
@@ -20,10 +21,13 @@ of Fig. 5.5 in the flashlight scene (``models/flashlight_scene.xml``):
    ``MODES[1]`` "force_control"  plus the wrist force PI of Eq. (5.8)-(5.9) with F_des and the
                                  knuckle-torque PI of Eq. (5.10) towards the expected torques,
    ``MODES[2]`` "adaptive"       plus the DMP adaptation of Eq. (5.4)-(5.5):
-                                 zeta = K1 J_sensor^T K2 (F - F_des), J_sensor = I (6 x 6: a
-                                 wrist F/T sensor and a pose DMP of the hand, Sec. 5.3.3), added
-                                 to tau vdot of the position DMP (first three rows, Eq. 5.5) and
-                                 to tau omegadot of the quaternion DMP (last three rows, Eq. 5.3).
+                                 zeta = K1 J_sensor^T K2 (S - S_des), J_sensor = I (9 x 9: the
+                                 wrist F/T sensor with a pose DMP of the hand and the knuckle
+                                 torques with the finger DMP, Sec. 5.3.3 and 5.4.5), added to
+                                 tau vdot of the position DMP (rows 0-2, Eq. 5.5), to tau omegadot
+                                 of the quaternion DMP (rows 3-5, Eq. 5.3) and to tau vdot of the
+                                 finger DMP (rows 6-8): the hand keeps adapting while the fingers
+                                 close, each finger giving in to an early contact (Fig. 5.7).
 
    After the grasp the hand lifts (the position DMP's goal moves up, with the goal filter of
    Eq. 3.8/3.9): the **lift test** of ``outcome``.
@@ -34,11 +38,20 @@ the hand gives in, away from an unexpected contact: a flashlight touched on its 
 the hand back, one touched by the outer side of a finger pushes the hand sideways towards
 itself, so the hand centres on it (Fig. 5.6, right).
 
+Geometry (a modelling choice for Fig. 5.6): the flashlight's nominal pose is 33 cm ahead of the
+home pre-grasp (the grasp site travels 30 cm), and the grid's nominal point is (6, 2) of 8 x 6, so
+the flashlight stands up to 24 cm closer than planned (and 4 cm farther): the thesis's "misplaced
+by up to 23 cm" lies on the grid, with room for the approach. The arm cannot fold closer to its
+base (joint limits), so the object moved out rather than the home pose in. The approach lasts 2.4 s
+(quick) or 3 s (about 0.2 m/s at its fastest, the pace of the thesis's cup grasp, Fig. 5.7, whose
+contact comes 4 s in): at 0.8 s the palm met the closer flashlight at 0.35 m/s and tipped it
+before the filtered force error could slow the plan.
+
 Protocol (``jaxasm.sim.tasks.base``):
 
-* ``GraspConfig``: static settings; ``default_config()`` is the experiment's full task (1.0 s
-  approach, 0.5 s closing, 0.6 s lift: 550 control steps of 4 ms), ``quick_config()`` the quick
-  preset (0.8 / 0.4 / 0.4 s, 400 steps) of ``experiments.grasp_uncertainty --quick`` and of
+* ``GraspConfig``: static settings; ``default_config()`` is the experiment's full task (3.0 s
+  approach, 0.5 s closing, 0.8 s lift: 1075 control steps of 4 ms), ``quick_config()`` the quick
+  preset (2.4 / 0.4 / 0.6 s, 850 steps) of ``experiments.grasp_uncertainty --quick`` and of
   ``benchmarks.grasp_grid``.
 * ``load`` -> ``GraspModel``: the scene's static ``SceneSpec``, the ``mjx.Model`` and the home
   ``mjx.Data`` (side pre-grasp, flashlight at its nominal pose).
@@ -99,6 +112,11 @@ from jaxasm.sim.tasks.base import Batch, Demonstration, Trace, register
 
 MODES = ("open_loop", "force_control", "adaptive")
 SCENE = "flashlight"
+SCENES = ("flashlight", "cup")  # the objects of Fig. 5.6 and Fig. 5.7, one hand and home pose
+N_SIGNALS = 9  # rows of Eq. (5.4): wrist wrench (6) and knuckle torques (3), Sec. 5.4.5
+FINGER_K1 = 50.0  # rad of finger plan per (N m) of knuckle-torque error, over the DMP's K
+FINGER_KP = 4.0  # N m / rad, finger position gain (a firmer grip than the shared default 2)
+WRIST_KI = 100.0  # 1/s, K_i of the wrist force PI, Eq. (5.8) (the shared default is 10)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,24 +143,26 @@ class GraspConfig:
         nominal_index: (i, j) of the grid point with zero offset.
         inertia_compensation: add the hand's inertial force m a (palm accelerometer, hand mass
             from the model) to the sensed contact wrench (see ``external_wrench``).
-        hold_after_approach: K1 of Eq. (5.4) is time-varying (Sec. 5.3.3 allows it): the
-            filtered force error, hence zeta, is held at its end-of-approach value while the
-            fingers close and the hand lifts, so the plan keeps the adapted pose but does not
-            react to the grasp forces. Adapting to them too drove the plan away (the closing
-            fingers press the flashlight on the table, +40 N on the wrist, and the plan rose
-            by metres at K1 = 30).
+        hold_in_lift: K1 of Eq. (5.4) is time-varying (Sec. 5.3.3 allows it): the filtered
+            sensor error, hence zeta, is held at its end-of-closing value while the hand lifts,
+            so the plan keeps the adapted pose and finger angles but does not react to the
+            flashlight's weight. During the closing each row's filter keeps updating with the
+            weight ``GraspGains.close_weight`` (1: the wrist and the fingers keep adapting
+            while the fingers close, Fig. 5.7 bottom, Sec. 5.4.5).
         failure_cost: terminal cost of a failed lift test (N^2 s, the units of the per-step
             wrench cost: 100 is a 10 N unexpected force held for a second).
+        scene: the object, one of ``SCENES``: the flashlight of Fig. 5.6 or the cup of Fig. 5.7
+            (``cup_config``).
     """
 
-    t_approach: float = 1.0
+    t_approach: float = 3.0
     t_close: float = 0.5
-    t_lift: float = 0.6
+    t_lift: float = 0.8
     n_substeps: int = 2
     grasp_offset: float = 0.03
     arc_height: float = 0.01
     yaw_bump: float = 0.08
-    finger_target: float = 1.2
+    finger_target: float = 1.5
     lift_height: float = 0.06
     lift_min: float = 0.03
     max_tilt: float = 0.35
@@ -150,12 +170,15 @@ class GraspConfig:
     alpha_g: float = 12.0
     grid_shape: tuple = (8, 6)
     spacing: float = 0.04
-    nominal_index: tuple = (3, 2)
+    nominal_index: tuple = (6, 2)
     inertia_compensation: bool = True
-    hold_after_approach: bool = True
+    hold_in_lift: bool = True
     failure_cost: float = 100.0
+    scene: str = SCENE
 
     def __post_init__(self):
+        if self.scene not in SCENES:
+            raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")
         for name in ("t_approach", "t_close", "t_lift", "spacing", "lift_height"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
@@ -194,22 +217,36 @@ class GraspConfig:
 
 
 def default_config() -> GraspConfig:
-    """The experiment's full task (Sec. 5.3.6): 1.0 s approach, 0.5 s closing, 0.6 s lift."""
+    """The experiment's full task (Sec. 5.3.6): 3.0 s approach, 0.5 s closing, 0.8 s lift."""
     return GraspConfig()
 
 
 def quick_config() -> GraspConfig:
-    """The quick preset (``--quick`` runs, the CPU benchmark): 0.8 s / 0.4 s / 0.4 s."""
-    return GraspConfig(t_approach=0.8, t_close=0.4, t_lift=0.4)
+    """The quick preset (``--quick`` runs, the CPU benchmark): 2.4 s / 0.4 s / 0.6 s."""
+    return GraspConfig(t_approach=2.4, t_close=0.4, t_lift=0.6)
+
+
+def cup_config(quick: bool = False) -> GraspConfig:
+    """The misplaced cup of Fig. 5.7: the preset's timing with ``scene="cup"``; the grasp site
+    stops 5 cm before the cup's axis (its radius is 4.5 cm, the flashlight's 2.5 cm)."""
+    base = quick_config() if quick else default_config()
+    return dataclasses.replace(base, scene="cup", grasp_offset=0.05)
 
 
 class GraspGains(NamedTuple):
     """Gains of the three loops (a pytree).
 
+    The sensor vector of Eq. (5.4) has nine rows, J_sensor = I (9 x 9, Sec. 5.4.5): the wrist
+    wrench (6, world frame) and the three knuckle torques, the latter with the sign of the wrist
+    rows: the torque the environment exerts ON the finger (minus the sensor's "+ squeezes"), so
+    zeta's finger rows open a finger that meets more resistance than expected and close one that
+    meets less (``feedback_signals``).
+
     Attributes:
-        k1: [6] K1 of Eq. (5.4): sensitivity of the position (x, y, z) and orientation rows of
-            the pose DMP to the force/torque error (diagonal, positive).
-        k2: [6] K2 of Eq. (5.4): relative weight of the six wrench components (diagonal).
+        k1: [9] K1 of Eq. (5.4): sensitivity of the position (x, y, z) and orientation rows of
+            the pose DMP to the wrench error, and of the three finger DMPs to the knuckle-torque
+            error (diagonal, positive).
+        k2: [9] K2 of Eq. (5.4): relative weight of the nine sensor rows (diagonal).
         arm: ``control.ArmGains`` of Eq. (5.6)-(5.8).
         fingers: ``control.FingerGains`` of Eq. (5.10) (its force gains are switched off in the
             open-loop mode).
@@ -217,6 +254,9 @@ class GraspGains(NamedTuple):
             Eq. (5.4). Unfiltered, the loop wrist sensor -> zeta -> plan -> controller -> hand
             inertia -> wrist sensor oscillated at +-50 N with K1 = 1 (the sensor also measures
             the hand's inertial forces, and these change as soon as the plan is adapted).
+        close_weight: [9] per-row weight of the filter update while the fingers close (1: the
+            row keeps adapting, 0: it is held at its end-of-approach value; the time-varying
+            K1 of Sec. 5.3.3). Every row is held during the lift (``hold_in_lift``).
     """
 
     k1: jax.Array
@@ -224,26 +264,35 @@ class GraspGains(NamedTuple):
     arm: control.ArmGains
     fingers: control.FingerGains
     force_filter: jax.Array
+    close_weight: jax.Array
 
 
 def default_gains(dtype=jnp.float32) -> GraspGains:
-    """Gains used by the experiment, tuned on the quick grid (see the experiment's docstring).
+    """Gains used by the experiment (see the experiment's docstring for the sweeps).
 
-    K1 (per N, per N m; K = 156.25 of the DMP): 15 on the planar position rows (the hand gives
-    way about 10 cm per N of unexpected contact force, the flashlight tips at about 0.7 N),
+    K1 (per N, per N m; K = 156.25 of the DMP): 60 along the approach (world x) and 30 across it
+    (the plan gives way about 0.4 m per N of unexpected contact force along x: the flashlight
+    tips at about 0.9 N at the palm's height, so a flashlight 24 cm closer than planned is held
+    at about 0.6 N; with the earlier 15 the hand pushed every flashlight closer than 12 cm over),
     1 on height and 0.5 on the orientation rows: with 8-30 on z, friction at the palm contact
     lifted the plan and the fingers closed on the flashlight's top; with 10-30 on the rotations,
     torques from fingertip contacts 20 cm ahead of the sensor swung the hand and knocked the
-    flashlight over. K2 = I. Filter 0.1 s. These were tuned with the narrow (4 cm) finger mounts;
-    with the scene's 7 cm mounts the quick grid gave the same 12 adaptive cells at planar K1 = 15
-    and 30 and orientation K1 = 0.5 and 2.
+    flashlight over. ``FINGER_K1`` on the knuckle rows, K2 = I, filter 0.1 s, every row adapting
+    while the fingers close (``close_weight`` = 1). Fingers: position gain ``FINGER_KP``
+    (with the shared 2 N m/rad the nominal grasp slipped in the lift test). Wrist force PI:
+    K_i = ``WRIST_KI`` (with the shared 10 force control grasped no more cells than open loop,
+    4-5 of 48; 40 gave 5, 100 gave 7 on the quick grid, a sweep the experiment's docstring
+    records).
     """
+    fingers = control.default_finger_gains(dtype)
+    arm = control.default_arm_gains(dtype)
     return GraspGains(
-        k1=jnp.asarray([15.0, 15.0, 1.0, 0.5, 0.5, 0.5], dtype),
-        k2=jnp.ones((6,), dtype),
-        arm=control.default_arm_gains(dtype),
-        fingers=control.default_finger_gains(dtype),
+        k1=jnp.asarray([60.0, 30.0, 1.0, 0.5, 0.5, 0.5] + [FINGER_K1] * 3, dtype),
+        k2=jnp.ones((N_SIGNALS,), dtype),
+        arm=arm._replace(ki=jnp.full((6,), WRIST_KI, dtype)),
+        fingers=fingers._replace(kp=jnp.full((3,), FINGER_KP, dtype)),
         force_filter=jnp.asarray(0.1, dtype),
+        close_weight=jnp.ones((N_SIGNALS,), dtype),
     )
 
 
@@ -318,7 +367,8 @@ class GraspPlan(NamedTuple):
         pos: [T, 3] the (adapted) position plan x_t.
         quat: [T, 4] the (adapted) orientation plan.
         fingers: [T, 3] finger plan.
-        zeta: [T, 6] feedback term of Eq. (5.4) (zero unless adapting).
+        zeta: [T, 9] feedback term of Eq. (5.4) (zero unless adapting): position (3), orientation
+            (3) and finger (3) rows.
         wrench: [T, 6] F_des of the step (the force set point of Eq. 5.8).
         finger_torque: [T, 3] the knuckle-torque set point (expected torques).
     """
@@ -380,7 +430,7 @@ class GraspState(NamedTuple):
         orientation: ``QuatDMPState`` of the quaternion DMP.
         fingers: ``DMPState`` of the finger DMP (held until the approach ends).
         controller: ``ControllerState`` (arm integrators, knuckle-torque integral).
-        force_error: [6] low-pass filtered F - F_des.
+        force_error: [9] low-pass filtered sensor error (``feedback_signals``).
     """
 
     sim: SimState
@@ -400,9 +450,8 @@ def home_data(spec: SceneSpec, mj_model: mujoco.MjModel) -> mjx.Data:
 
 
 def load(config: GraspConfig) -> tuple[mujoco.MjModel, GraspModel]:
-    """``(mj_model, GraspModel)`` of the flashlight scene (7 cm finger mounts, see ``scene``)."""
-    del config  # the scene does not depend on the settings
-    spec, mj_model = load_scene(SCENE)
+    """``(mj_model, GraspModel)`` of ``config.scene`` (7 cm finger mounts, see ``scene``)."""
+    spec, mj_model = load_scene(config.scene)
     return mj_model, GraspModel(spec, put_model(mj_model), home_data(spec, mj_model))
 
 
@@ -567,28 +616,40 @@ def external_wrench(spec: SceneSpec, model: mjx.Model, data: mjx.Data, sens, com
     return wrench + jnp.concatenate([force, jnp.cross(arm, force)])
 
 
-def grasp_feedback(wrench, wrench_des, gains: GraspGains):
-    """zeta [6] = K1 J_sensor^T K2 (F - F_des) with J_sensor = I, Eq. (5.4) (Sec. 5.3.3).
+def feedback_signals(wrench, finger_torque):
+    """[..., 9] sensor vector of Eq. (5.4): the wrist wrench [..., 6] (on the robot, world
+    frame) and minus the knuckle torques [..., 3] (the environment's torque on each finger, the
+    sign convention of the wrist rows; the sensor reads + when the finger squeezes)."""
+    return jnp.concatenate([wrench, -finger_torque], axis=-1)
 
-    Rows 0-2 go to the position DMP (Eq. 5.5), rows 3-5 to the quaternion DMP (Eq. 5.3). In
-    ``grasp_step`` the argument is the low-pass filtered error (F - F_des) and F_des = 0.
+
+def grasp_feedback(signal, signal_des, gains: GraspGains):
+    """zeta [9] = K1 J_sensor^T K2 (S - S_des) with J_sensor = I (9 x 9), Eq. (5.4) (Sec. 5.4.5).
+
+    Rows 0-2 go to the position DMP (Eq. 5.5), rows 3-5 to the quaternion DMP (Eq. 5.3), rows
+    6-8 to the finger DMP (Eq. 5.5 in joint space). In ``grasp_step`` the argument is the
+    low-pass filtered error of ``feedback_signals`` and S_des = 0.
     """
-    return dmp.sensor_feedback(wrench, wrench_des, gains.k1, gains.k2)
+    return dmp.sensor_feedback(signal, signal_des, gains.k1, gains.k2)
 
 
-def filter_force_error(config: GraspConfig, spec: SceneSpec, gains, error, wrench, wrench_des, t):
-    """[6] first-order low-pass of F - F_des (time constant ``gains.force_filter``), held after
-    the approach when ``config.hold_after_approach`` (the time-varying K1 of Sec. 5.3.3)."""
+def filter_force_error(config: GraspConfig, spec: SceneSpec, gains, error, signal, signal_des, t):
+    """[9] first-order low-pass of S - S_des (time constant ``gains.force_filter``), each row's
+    update weighted by ``gains.close_weight`` while the fingers close and held in the lift when
+    ``config.hold_in_lift`` (the time-varying K1 of Sec. 5.3.3)."""
     dt = config.dt(spec)
+    n_a, n_c, _ = config.steps(spec)
     update = dt / (gains.force_filter + dt)
-    if config.hold_after_approach:
-        update = jnp.where(t < config.steps(spec)[0], update, 0.0)
-    return error + update * (wrench - wrench_des - error)
+    weight = jnp.where(t < n_a, 1.0, gains.close_weight)
+    if config.hold_in_lift:
+        weight = jnp.where(t < n_a + n_c, weight, 0.0)
+    return error + weight * update * (signal - signal_des - error)
 
 
 def step_plan(config: GraspConfig, spec: SceneSpec, skill: GraspSkill, s: GraspState, zeta, t):
     """The DMPs one step on: position (Eq. 5.5, goal raised by ``skill.lift`` in the lift phase)
-    and orientation (Eq. 5.3), both with zeta [6]; the fingers only once the approach is over.
+    and orientation (Eq. 5.3) with rows 0-5 of zeta [9]; the fingers (Eq. 5.5 with rows 6-8)
+    only once the approach is over.
 
     Returns:
         ``(position, orientation, fingers)`` DMP states.
@@ -601,9 +662,9 @@ def step_plan(config: GraspConfig, spec: SceneSpec, skill: GraspSkill, s: GraspS
         pcfg, skill.position, s.position, dt, goal=goal, coupling=lambda x, v, p: zeta[:3]
     )
     orientation = dmp.step_quaternion(
-        qcfg, skill.orientation, s.orientation, dt, coupling=lambda x, v, p: zeta[3:]
+        qcfg, skill.orientation, s.orientation, dt, coupling=lambda x, v, p: zeta[3:6]
     )
-    stepped = dmp.step(fcfg, skill.fingers, s.fingers, dt)
+    stepped = dmp.step(fcfg, skill.fingers, s.fingers, dt, coupling=lambda x, v, p: zeta[6:])
     fingers = jax.tree.map(lambda a, b: jnp.where(t >= n_a, a, b), stepped, s.fingers)
     return position, orientation, fingers
 
@@ -661,7 +722,7 @@ def init_grasp_state(config: GraspConfig, model: GraspModel, state: SimState, pa
         orientation=dmp.init_quaternion_state(qcfg, skill.orientation),
         fingers=dmp.init_state(fcfg, skill.fingers),
         controller=init_controller(model.spec, state.data),
-        force_error=jnp.zeros(6, state.data.qpos.dtype),
+        force_error=jnp.zeros(N_SIGNALS, state.data.qpos.dtype),
     )
 
 
@@ -679,11 +740,11 @@ class StepRecord(NamedTuple):
 def grasp_step(config, model: GraspModel, params: GraspParams, q_post, ctrl, s: GraspState, t):
     """Control step ``t``: the plan commanded at ``t``, the sensors read just before it.
 
-    Reads the sensors; zeta_t = flags.adapt * Eq. (5.4) of the low-pass filtered F - F_des
-    (``filter_force_error``); steps the DMPs with zeta_t (``step_plan``); tracks the current plan
-    with ``controller_step`` (Eq. 5.6-5.7 plus flags.force * Eq. 5.8, Eq. 5.9; fingers Eq. 5.10
-    with the knuckle-torque PI scaled by flags.force), the inertia-compensated wrench fed to the
-    force loop.
+    Reads the sensors; zeta_t = flags.adapt * Eq. (5.4) of the low-pass filtered error of the
+    wrist wrench and knuckle torques (``feedback_signals``, ``filter_force_error``); steps the
+    DMPs with zeta_t (``step_plan``); tracks the current plan with ``controller_step``
+    (Eq. 5.6-5.7 plus flags.force * Eq. 5.8, Eq. 5.9; fingers Eq. 5.10 with the knuckle-torque
+    PI scaled by flags.force), the inertia-compensated wrench fed to the force loop.
 
     Returns:
         ``(GraspState, StepRecord)``.
@@ -693,7 +754,9 @@ def grasp_step(config, model: GraspModel, params: GraspParams, q_post, ctrl, s: 
     sens: Sensors = read_sensors(spec, mjx_model, s.sim.data)
     wrench = external_wrench(spec, mjx_model, s.sim.data, sens, config.inertia_compensation)
     wrench_des = skill.expected_wrench[t]
-    error = filter_force_error(config, spec, gains, s.force_error, wrench, wrench_des, t)
+    signal = feedback_signals(wrench, sens.finger_torque)
+    signal_des = feedback_signals(wrench_des, skill.expected_finger_torque[t])
+    error = filter_force_error(config, spec, gains, s.force_error, signal, signal_des, t)
     zeta = params.flags.adapt * grasp_feedback(error, jnp.zeros_like(error), gains)
     position, orientation, fingers = step_plan(config, spec, skill, s, zeta, t)
     command = grasp_command(config, spec, params, s, q_post, ctrl, t)
@@ -822,6 +885,17 @@ def success_maps(config: GraspConfig, success, n_modes: int = len(MODES)) -> np.
 def region_area_cm2(config: GraspConfig, success_map) -> float:
     """Area of a success region: successful grid points x spacing^2 (16 cm^2 at 4 cm, Fig. 5.6)."""
     return float(np.sum(success_map)) * (config.spacing * 100.0) ** 2
+
+
+def plan_adaptation(adapted: GraspPlan, reference: GraspPlan) -> tuple[jax.Array, jax.Array]:
+    """How far Eq. (5.4)-(5.5) moved the plan (Fig. 5.7, Sec. 5.3.6: "up to 12 cm in position
+    and 20 degrees in orientation"): the largest distance (m) between the adapted and the
+    reference (open-loop) position plans and the largest angle (rad) between their orientation
+    plans, over the rollout (leading batch axes kept)."""
+    dist = jnp.linalg.norm(adapted.pos - reference.pos, axis=-1).max(axis=-1)
+    dot = jnp.abs(jnp.sum(adapted.quat * reference.quat, axis=-1))
+    angle = 2.0 * jnp.arccos(jnp.clip(dot, 0.0, 1.0))
+    return dist, angle.max(axis=-1)
 
 
 def max_offset_cm(config: GraspConfig, success_map) -> float:

@@ -2,13 +2,13 @@
 
 One compiled program serves every rollout here: ``tasks.batch_rollouts`` of the task (rollout,
 cost, outcome) at batch 2, from the flashlight placed at two given offsets (``place``), on a
-short task (0.5 s approach, 0.12 s closing, 0.02 s lift). It is called four times:
+short task (1.0 s approach, 0.12 s closing, 0.02 s lift). It is called four times:
 
 0. by ``check_protocol`` (the demonstrated policy and its NaN copy, the offsets ``reset`` draws
    from the protocol's key);
 1. open loop (zeta = 0) with the flashlight at its nominal pose and at offset A; row 0 gives the
    expected sensor trajectory F_des (Sec. 5.3.5);
-2. with that F_des: "force_control" and "adaptive" at offset A (flashlight 9 cm closer: the palm
+2. with that F_des: "force_control" and "adaptive" at offset A (flashlight 16 cm closer: the palm
    alone touches its near side, a single contact);
 3. "adaptive" and "force_control" at offset B (5 cm to the side of fingers 1 and 2: their tips
    touch it).
@@ -16,9 +16,10 @@ short task (0.5 s approach, 0.12 s closing, 0.02 s lift). It is called four time
 Checks: the protocol's shapes and NaN flagging; the adapted plan gives way along F - F_des, i.e.
 AWAY from the flashlight (F is the wrench on the robot, so this is the direction opposite to the
 force the hand exerts on the object); zeta equals K1 K2 (F - F_des) (low-pass filtered)
-recomputed in float64 NumPy (Eq. 5.4, J_sensor = I); the adapted position plan equals an
-independent float64 NumPy integration of Eq. (5.5) (ATS of Eq. 3.5 plus zeta) driven by the
-recorded zeta; cost and outcome against NumPy recomputations; bad inputs raise ValueError.
+recomputed in float64 NumPy for the nine rows (wrist wrench and knuckle torques, Eq. 5.4,
+J_sensor = I); the adapted position and finger plans equal independent float64 NumPy integrations
+of Eq. (5.5) (ATS of Eq. 3.5 plus zeta) driven by the recorded zeta; cost and outcome against
+NumPy recomputations; bad inputs raise ValueError.
 """
 
 import jax
@@ -32,8 +33,8 @@ from jaxasm import dmp
 from jaxasm.sim import tasks
 from jaxasm.sim.tasks import grasp
 
-CONFIG = grasp.GraspConfig(t_approach=0.5, t_close=0.12, t_lift=0.02)
-OFFSET_A = (-0.09, 0.0)
+CONFIG = grasp.GraspConfig(t_approach=1.0, t_close=0.12, t_lift=0.02)
+OFFSET_A = (-0.16, 0.0)
 OFFSET_B = (0.0, 0.05)
 
 
@@ -169,21 +170,33 @@ def test_zeta_is_eq_5_4_and_the_plan_is_eq_5_5(runs):
     gains, skill = params.gains, params.skill
     k1, k2 = np.asarray(gains.k1, np.float64), np.asarray(gains.k2, np.float64)
     f_des = np.asarray(skill.expected_wrench, np.float64)
+    tau_des = np.asarray(skill.expected_finger_torque, np.float64)
     row = 1
-    # The loop low-passes F - F_des (first order, time constant gains.force_filter) and holds
-    # it after the approach (time-varying K1) before Eq. (5.4): zeta = K1 J^T K2 e, J_sensor = I.
+    # The loop low-passes S - S_des (first order, time constant gains.force_filter; S = wrist
+    # wrench and minus the knuckle torques, the torque on each finger), each row's update
+    # weighted by close_weight while the fingers close and held in the lift (time-varying K1),
+    # before Eq. (5.4): zeta = K1 J^T K2 e, J_sensor = I (9 x 9).
     dt = CONFIG.dt(spec)
     n_a, n_c, _ = CONFIG.steps(spec)
     a = dt / (float(gains.force_filter) + dt)
-    raw = second.trace.sensors.wrench[row].astype(np.float64) - f_des
-    e, filtered = np.zeros(6), []
+    sensors = second.trace.sensors
+    raw = np.concatenate(
+        [
+            sensors.wrench[row].astype(np.float64) - f_des,
+            -(sensors.finger_torque[row].astype(np.float64) - tau_des),
+        ],
+        axis=1,
+    )
+    weight = np.asarray(gains.close_weight, np.float64)
+    e, filtered = np.zeros(9), []
     for t, r in enumerate(raw):
-        if t < n_a:
-            e = e + a * (r - e)
+        w = 1.0 if t < n_a else (weight if t < n_a + n_c else 0.0)
+        e = e + w * a * (r - e)
         filtered.append(e)
     zeta_np = k1 * k2 * np.array(filtered)
     np.testing.assert_allclose(second.trace.plan.zeta[row], zeta_np, rtol=1e-4, atol=1e-3)
     assert np.abs(zeta_np[:, :3]).max() > 1.0  # the check is not trivially about zeros
+    assert np.abs(zeta_np[n_a:, 6:]).max() > 0.1  # the fingers adapt while they close
     # Eq. (5.5): tau vdot = K (g - x) - D v - K (g - x0) s + K f(s) + zeta, tau xdot = v, stepped
     # like the library (semi-implicit Euler, exact phase decay), in float64.
     pcfg, _, _ = grasp.dmp_configs(CONFIG)
@@ -203,6 +216,24 @@ def test_zeta_is_eq_5_4_and_the_plan_is_eq_5_5(runs):
         x = x + dt * v / tau
         s *= np.exp(-alpha * dt / tau)
     np.testing.assert_allclose(second.trace.plan.pos[row, : n_a + n_c], np.array(plan), atol=2e-4)
+    # The finger DMP (Eq. 5.5 in joint space) starts when the approach ends, driven by rows 6-8.
+    _, _, fcfg = grasp.dmp_configs(CONFIG)
+    p = skill.fingers
+    w = np.asarray(p.weights, np.float64)
+    x0, g, tau = np.asarray(p.start, np.float64), np.asarray(p.goal, np.float64), float(p.tau)
+    c, h = dmp.basis_centers_widths(fcfg)
+    x, v, s, fingers = x0.copy(), np.zeros(3), 1.0, []
+    for t in range(n_a + n_c + CONFIG.steps(spec)[2]):
+        fingers.append(x.copy())
+        if t < n_a:
+            continue
+        psi = np.exp(-h * (s - c) ** 2)
+        f = w @ psi * s / psi.sum()
+        rhs = k * (g - x) - d * v - k * (g - x0) * s + k * f + zeta_np[t, 6:]
+        v = v + dt * rhs / tau
+        x = x + dt * v / tau
+        s *= np.exp(-alpha * dt / tau)
+    np.testing.assert_allclose(second.trace.plan.fingers[row], np.array(fingers), atol=2e-4)
 
 
 def test_bad_input_raises(task):
@@ -224,3 +255,61 @@ def test_bad_input_raises(task):
         grasp.place(CONFIG, task.model, jnp.zeros(3))
     with pytest.raises(ValueError, match="n_steps"):
         tasks.load("grasp", CONFIG, n_steps=3)  # not a field of GraspConfig
+
+
+def test_plan_adaptation_matches_rotation_matrices():
+    """Fig. 5.7's "adapted by 12 cm and 20 degrees": largest position distance and largest angle
+    between two plans, the angle from the relative rotation matrix (float64 NumPy)."""
+    rng = np.random.default_rng(0)
+    pos = rng.normal(size=(2, 9, 3))
+    quat = rng.normal(size=(2, 9, 4))
+    quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
+    quat[1, 4] = -quat[0, 4]  # the same rotation: q and -q
+
+    def plan(k):
+        zeros = np.zeros((9, 3))
+        return grasp.GraspPlan(pos[k], quat[k], zeros, np.zeros((9, 9)), np.zeros((9, 6)), zeros)
+
+    def matrix(q):
+        w, x, y, z = q
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+
+    dist, angle = grasp.plan_adaptation(plan(0), plan(1))
+    angles = [
+        np.arccos(np.clip((np.trace(matrix(a) @ matrix(b).T) - 1) / 2, -1, 1))
+        for a, b in zip(quat[0], quat[1])
+    ]
+    assert angles[4] < 1e-6
+    np.testing.assert_allclose(dist, np.linalg.norm(pos[0] - pos[1], axis=-1).max(), rtol=1e-6)
+    np.testing.assert_allclose(angle, max(angles), rtol=1e-4)
+
+
+def test_feedback_signals_give_the_finger_rows_the_wrist_sign():
+    """Rows 6-8 of Eq. (5.4) carry minus the knuckle torque (the sensor reads + when the finger
+    squeezes): a finger pressing harder than expected gets a negative zeta, i.e. opens."""
+    signal = grasp.feedback_signals(jnp.arange(6.0), jnp.asarray([0.5, -0.2, 0.0]))
+    np.testing.assert_allclose(signal, [0, 1, 2, 3, 4, 5, -0.5, 0.2, 0.0], rtol=1e-6)
+    gains = grasp.default_gains()
+    zeta = grasp.grasp_feedback(signal, jnp.zeros(9), gains)
+    assert zeta.shape == (9,) and zeta[6] < 0 < zeta[7]
+
+
+def test_cup_scene():
+    """Fig. 5.7's cup: loaded in the flashlight's place, the grasp site's goal 5 cm before its
+    axis (its radius is 4.5 cm), an unknown scene refused."""
+    config = grasp.cup_config(quick=True)
+    cup = tasks.load("grasp", config)
+    spec = cup.model.spec
+    assert spec.object_names == ("cup",)
+    axis = np.asarray(cup.model.home.xpos[spec.object_body[0]])
+    np.testing.assert_allclose(axis, [0.98, 0.0, 0.09], atol=1e-3)
+    goal = grasp.demonstrated_trajectory(config, spec, cup.model.home).position[-1]
+    np.testing.assert_allclose(goal[:2], [axis[0] - 0.05, axis[1]], atol=1e-6)
+    with pytest.raises(ValueError, match="scene"):
+        grasp.GraspConfig(scene="mug")
