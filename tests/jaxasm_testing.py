@@ -10,6 +10,20 @@ from typing import NamedTuple
 
 import numpy as np
 
+
+def quat_matrix_np(q):
+    """Rotation matrix of a unit quaternion [w, x, y, z] (float64 NumPy, Hamilton convention),
+    an independent reference for the library's quaternion code."""
+    w, x, y, z = np.asarray(q, np.float64)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 # Tolerances keyed by dtype, for comparisons against float64 NumPy references.
 RTOL = {np.dtype("float32"): 2e-4, np.dtype("float64"): 1e-9}
 

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.test_util import check_grads
+from jaxasm_testing import quat_matrix_np
 
 from jaxasm.dmp import (
     DMPConfig,
@@ -35,17 +36,6 @@ def _np_quat(axis_angle):
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis_angle / angle])
 
 
-def _np_matrix(q):
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def _demo(n=201):
     """A 2.4 rad rotation about a tilted axis with a wobble; signs flipped halfway ."""
     t = np.linspace(0, 1, n)
@@ -61,13 +51,13 @@ def test_multiply_matches_rotation_matrix_composition():
     rng = np.random.default_rng(0)
     a, b = _np_quat(rng.normal(size=3)), _np_quat(rng.normal(size=3))
     ab = np.asarray(quat_multiply(jnp.asarray(a), jnp.asarray(b)))
-    np.testing.assert_allclose(_np_matrix(ab), _np_matrix(a) @ _np_matrix(b), atol=1e-6)
-    np.testing.assert_allclose(quat_to_matrix(jnp.asarray(a)), _np_matrix(a), atol=1e-6)
+    np.testing.assert_allclose(quat_matrix_np(ab), quat_matrix_np(a) @ quat_matrix_np(b), atol=1e-6)
+    np.testing.assert_allclose(quat_to_matrix(jnp.asarray(a)), quat_matrix_np(a), atol=1e-6)
     batch = np.stack([a, b, ab])[None]  # [1, 3, 4]: leading axes are batch axes
     mats = np.asarray(quat_to_matrix(jnp.asarray(batch)))
     assert mats.shape == (1, 3, 3, 3)
     for i, q in enumerate(batch[0]):
-        np.testing.assert_allclose(mats[0, i], _np_matrix(q), atol=1e-6)
+        np.testing.assert_allclose(mats[0, i], quat_matrix_np(q), atol=1e-6)
 
 
 def test_orientation_error_eq_5_1_and_its_world_frame_form():
@@ -84,7 +74,7 @@ def test_orientation_error_eq_5_1_and_its_world_frame_form():
         world = np.asarray(goal_error(jnp.asarray(g), jnp.asarray(q)))
         rel = quat_multiply(jnp.asarray(g), jnp.asarray(q * [1, -1, -1, -1]))
         sign = np.sign(float(rel[0]))
-        np.testing.assert_allclose(world, sign * _np_matrix(q) @ (-ref), atol=1e-6)
+        np.testing.assert_allclose(world, sign * quat_matrix_np(q) @ (-ref), atol=1e-6)
 
 
 @pytest.mark.parametrize(

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxasm_testing import quat_matrix_np
 
 from jaxasm.gp import (
     RigidTransform,
@@ -18,18 +19,6 @@ from jaxasm.gp import (
 from jaxasm.gp.transform import broadcast, exp_delta
 
 N = 25
-
-
-def quat_to_matrix_np(q):
-    """Rotation matrix of a unit quaternion [w, x, y, z] (NumPy, Hamilton)."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def _random_poses(rng, n, rot=1.0, trans=0.5):
@@ -57,7 +46,7 @@ def test_conventions_match_homogeneous_matrices():
         def matrix(h):
             q = np.asarray(h.quat)
             m = np.eye(4)
-            m[:3, :3], m[:3, 3] = quat_to_matrix_np(q), np.asarray(h.translation)
+            m[:3, :3], m[:3, 3] = quat_matrix_np(q), np.asarray(h.translation)
             return m
 
         p = rng.normal(size=(5, 3))

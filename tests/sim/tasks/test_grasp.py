@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxasm_testing import quat_matrix_np
 from protocol_testing import check_protocol
 from sim_testing import FAST_COMPILE
 
@@ -270,19 +271,9 @@ def test_plan_adaptation_matches_rotation_matrices():
         zeros = np.zeros((9, 3))
         return grasp.GraspPlan(pos[k], quat[k], zeros, np.zeros((9, 9)), np.zeros((9, 6)), zeros)
 
-    def matrix(q):
-        w, x, y, z = q
-        return np.array(
-            [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-            ]
-        )
-
     dist, angle = grasp.plan_adaptation(plan(0), plan(1))
     angles = [
-        np.arccos(np.clip((np.trace(matrix(a) @ matrix(b).T) - 1) / 2, -1, 1))
+        np.arccos(np.clip((np.trace(quat_matrix_np(a) @ quat_matrix_np(b).T) - 1) / 2, -1, 1))
         for a, b in zip(quat[0], quat[1])
     ]
     assert angles[4] < 1e-6
