@@ -89,25 +89,6 @@ def learned_policy(settings, skill_dir, key):
     return box_flip.learn(task, settings, key, log=log).state.params, "learned"
 
 
-def record(task, run, params, key, n_trials, chunk):
-    """Execute ``params`` in ``n_trials`` randomised environments: aligned robot signals
-    [N, 100, S], success [N], phi_T [N], roll [N, T], the diverged count, qpos [N, T, nq] and
-    the failure type [N] (``box_flip.failure_type``; N: the valid trials)."""
-    res = box_flip.evaluate(run, params, key, n_trials, chunk)
-    keep = res.valid  # diverged simulations are dropped, as in every statistic
-    stamps = (np.arange(task.config.n_steps) + 1) * task.config.dt
-    align = jax.jit(
-        jax.vmap(lambda x: asm.align_trace(x, stamps, N_SAMPLES, span=(0.0, stamps[-1])))
-    )
-    traces = np.asarray(align(jnp.asarray(res.trace.sensors[keep])))
-    gamma = res.trace.world.gamma[keep]
-    phi_t = np.asarray(box_flip.terminal_cost(jnp.asarray(gamma)))
-    n_div = int((~keep).sum())
-    seen = tasks.Trace(None, res.trace.world, res.trace.sensors, None, None)  # all it reads
-    kinds = np.asarray(jax.vmap(box_flip.failure_type, in_axes=(None, 0))(task.model, seen))
-    return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep], kinds[keep]
-
-
 def summarise(failed, step, success, gamma, dt_sample, dt_sim, kinds=None):
     """``asm.detection_rates``, the lead time before the box fell back (and failures per type
     with ``kinds``)."""
@@ -158,8 +139,8 @@ def main(argv=None):
     n_rec = 400 if args.quick else 2048  # half of them test trials (>= 200, issue 19)
     log(f"learned box flip ({source}); recording {n_rec} randomised trials")
     run = box_flip.runner(task, settings.backend, nthread=settings.nthread)
-    traces, success, phi_t, gamma, n_div, qpos, kinds = record(
-        task, run, params, jax.random.fold_in(key, SEED_RECORD), n_rec, settings.chunk
+    traces, success, phi_t, gamma, n_div, qpos, kinds = box_flip.record_signals(
+        task, run, params, jax.random.fold_in(key, SEED_RECORD), n_rec, settings.chunk, N_SAMPLES
     )
     n = len(success)
     half = n // 2

@@ -182,7 +182,7 @@ def main(argv=None):
         f"invalid edges {invalid}, confusion {confusion}, halts elsewhere {false_alarms}"
     )
     success_p = [t["success"] for t in trials_p]
-    by_type_p = by_decision_type(decisions_p)
+    by_type_p = cap.accuracy_by_decision(decisions_p)
     log(
         f"perturbed: success {np.mean(success_p):.2f} (n = {n_test}), bottle moved "
         f"{100 * moved.min():.1f}-{100 * moved.max():.1f} cm, branch decisions {by_type_p}"
@@ -194,7 +194,7 @@ def main(argv=None):
         "success_rate": float(np.mean(success)),
         "branch_accuracy": float(correct / len(decisions)) if decisions else float("nan"),
         "n_trials": n_test,
-        "branch_accuracy_by_decision": by_decision_type(decisions),
+        "branch_accuracy_by_decision": cap.accuracy_by_decision(decisions),
         # nodes with two or more nominal successors (the Eq. 5.11 choice among them)
         "nominal_successors": {
             n: list(graph.successors(n)) for n in SKILLS if len(graph.successors(n)) > 1
@@ -235,8 +235,8 @@ def main(argv=None):
         "perturbed_invalid_edges": int(invalid_p),
         # median over trials of the largest |z| of each wrench feature in the first twist
         "twist_wrench_max_z": {
-            "test": twist_wrench_z(config, stats, trace),
-            "perturbed": twist_wrench_z(config, stats, trace_p),
+            "test": cap.twist_wrench_z(config, stats, trace),
+            "perturbed": cap.twist_wrench_z(config, stats, trace_p),
         },
         "perturbed_diverged_trials": int(sum(t["diverged"] for t in trials_p)),
         "perturb_run_s": t_pert,
@@ -312,32 +312,6 @@ def perturbation_figure(args, config, model, trace, trace_p):
     axes[0].legend(fontsize=7)
     fig.suptitle("Fig. 5.22: the bottle moved during the twist (grasp, twist, first lift test)")
     save_figure(fig, args.dir, "perturbation.png")
-
-
-def twist_wrench_z(config, stats, trace):
-    """Median over trials of the largest |z| of each wrist-wrench feature (F_x .. T_z) in the
-    first twist, against the twist ASM's statistics: how far the perturbation pushed them."""
-    twist = SKILLS.index("twist")
-    k = cap.ASM_OF[twist]
-    labels = cap.feature_labels()
-    z = []
-    for b in range(trace.plan.node.shape[0]):
-        seg = next(s for s in cap.executions(trace.plan, b) if s[0] == twist)
-        _, start, length, _ = seg
-        x = trace.sensors.features[b, start : start + length, 3:9]
-        mu, sd = (np.asarray(a[k, :length, 3:9]) for a in (stats.mean, stats.std))
-        z.append(np.max(np.abs(x - mu) / sd, axis=0))
-    return dict(zip(labels[3:9], np.round(np.median(z, axis=0), 2).tolist()))
-
-
-def by_decision_type(decisions):
-    """{decision type: {"accuracy", "n", "n_correct"}} of ``cap.analyse``'s decisions."""
-    out = {}
-    for kind in sorted({d["decision_type"] for d in decisions}):
-        ds = [d for d in decisions if d["decision_type"] == kind]
-        ok = sum(d["correct"] for d in ds)
-        out[kind] = {"accuracy": float(ok / len(ds)), "n": len(ds), "n_correct": int(ok)}
-    return out
 
 
 def render_branch(args, task, trace, trials):

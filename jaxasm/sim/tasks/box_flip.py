@@ -102,7 +102,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from jaxasm import dmp, pi2
+from jaxasm import asm, dmp, pi2
 from jaxasm._progress import eta_s, format_duration
 from jaxasm.geometry import min_jerk, min_jerk_keyframes
 from jaxasm.sim import env
@@ -1009,6 +1009,27 @@ def evaluate(run: Callable, params: dmp.DMPParams, key: jax.Array, n: int, chunk
     ``i`` draws its environments from ``fold_in(key, i)``); the concatenated ``tasks.Batch``."""
     out = [run(tile(params, b), k) for b, k in _chunks(key, n, chunk)]
     return jax.tree.map(lambda *a: np.concatenate(a), *out)
+
+
+def record_signals(task, run, params, key, n_trials: int, chunk: int, n_samples: int = 100):
+    """Execute ``params`` in ``n_trials`` randomised environments (``evaluate``) and keep what
+    an ASM of Sec. 5.2 learns and detects from: the robot signals aligned to ``n_samples``
+    samples over the movement [N, n_samples, S] (``asm.align_trace``), success [N], phi_T of
+    Eq. (4.6) [N], the box roll [N, T], the diverged count, qpos [N, T, nq] and the failure
+    type [N] (``failure_type``). N counts the valid trials: diverged ones are dropped."""
+    res = evaluate(run, params, key, n_trials, chunk)
+    keep = res.valid
+    stamps = (np.arange(task.config.n_steps) + 1) * task.config.dt
+    align = jax.jit(
+        jax.vmap(lambda x: asm.align_trace(x, stamps, n_samples, span=(0.0, stamps[-1])))
+    )
+    traces = np.asarray(align(jnp.asarray(res.trace.sensors[keep])))
+    gamma = res.trace.world.gamma[keep]
+    phi_t = np.asarray(terminal_cost(jnp.asarray(gamma)))
+    n_div = int((~keep).sum())
+    seen = Trace(None, res.trace.world, res.trace.sensors, None, None)  # all it reads
+    kinds = np.asarray(jax.vmap(failure_type, in_axes=(None, 0))(task.model, seen))
+    return traces, res.outcome.success[keep], phi_t, gamma, n_div, res.trace.qpos[keep], kinds[keep]
 
 
 def evaluation_factors(task: Task, key: jax.Array, n: int, chunk: int):

@@ -1478,4 +1478,30 @@ def analyse(config: CapConfig, model: CapModel, trace: Trace, angles, bins, stat
     return trials, decisions, edges, invalid
 
 
+def twist_wrench_z(config: CapConfig, stats, trace: Trace) -> dict:
+    """Median over trials of the largest |z| of each wrist-wrench feature (F_x .. T_z) in the
+    first twist, against the twist ASM's statistics: how far the perturbation pushed them."""
+    twist = SKILLS.index("twist")
+    k = ASM_OF[twist]
+    labels = feature_labels()
+    z = []
+    for b in range(trace.plan.node.shape[0]):
+        seg = next(s for s in executions(trace.plan, b) if s[0] == twist)
+        _, start, length, _ = seg
+        x = trace.sensors.features[b, start : start + length, 3:9]
+        mu, sd = (np.asarray(a[k, :length, 3:9]) for a in (stats.mean, stats.std))
+        z.append(np.max(np.abs(x - mu) / sd, axis=0))
+    return dict(zip(labels[3:9], np.round(np.median(z, axis=0), 2).tolist()))
+
+
+def accuracy_by_decision(decisions):
+    """{decision type: {"accuracy", "n", "n_correct"}} of ``analyse``'s decisions."""
+    out = {}
+    for kind in sorted({d["decision_type"] for d in decisions}):
+        ds = [d for d in decisions if d["decision_type"] == kind]
+        ok = sum(d["correct"] for d in ds)
+        out[kind] = {"accuracy": float(ok / len(ds)), "n": len(ds), "n_correct": int(ok)}
+    return out
+
+
 register("cap", sys.modules[__name__])

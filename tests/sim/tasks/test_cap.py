@@ -634,3 +634,17 @@ def test_config_rejects_bad_values():
             dataclasses.replace(CONFIG, **bad)
     with pytest.raises(ValueError, match="unknown nodes"):
         cap.teacher_flags(("lift", "jump"))
+
+
+def test_accuracy_by_decision_counts_each_type():
+    decisions = [
+        {"decision_type": "a", "correct": True},
+        {"decision_type": "b", "correct": False},
+        {"decision_type": "a", "correct": False},
+        {"decision_type": "a", "correct": True},
+    ]
+    out = cap.accuracy_by_decision(decisions)
+    assert out == {
+        "a": {"accuracy": 2 / 3, "n": 3, "n_correct": 2},
+        "b": {"accuracy": 0.0, "n": 1, "n_correct": 0},
+    }
